@@ -1,0 +1,1 @@
+"""Hardware drivers and their stand-ins: the Kawasaki arm, the IDS camera and the digital twin."""

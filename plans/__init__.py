@@ -1,0 +1,1 @@
+"""Pure computation: sloshing models, motion profiles, shapers, optimal control and recipes."""

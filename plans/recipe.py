@@ -1,0 +1,238 @@
+"""The recipe: one trial's rest-to-rest motion along the flask axis, on the controller cycle.
+
+A recipe is JSON (`labd.recipe/1`, ARCHITECTURE.md). It is validated when it is built or loaded:
+structure first (finite numbers, equal lengths, at rest at both ends), then the `Limits` (the
+controller cycle, acceleration, jerk, velocity, workspace, duration, and consistency of s, v and a).
+A violation raises a pydantic `ValidationError` whose message names the field, the sample index,
+the value and the limit, so a bad recipe never reaches the robot.
+
+Units: s in m (from the trial's start pose, along the configured axis), v in m/s, a in m/s²,
+dt and settle_s in s.
+"""
+
+from __future__ import annotations
+
+import re
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    JsonValue,
+    ValidationInfo,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+SCHEMA_ID = "labd.recipe/1"
+
+FloatArray = NDArray[np.float64]
+
+
+class Limits(BaseModel):
+    """Motion limits a recipe must respect; checked at submission and again at the stream layer."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    dt: float = Field(default=0.004, gt=0, le=1.0, allow_inf_nan=False,
+                      description="controller cycle (s); a recipe's dt must equal it")
+    a_max: float = Field(default=3.0, gt=0, allow_inf_nan=False, description="|a| limit (m/s²)")
+    j_max: float = Field(default=100.0, gt=0, allow_inf_nan=False,
+                         description="|jerk| limit (m/s³), jerk = Δa/dt between samples")
+    v_max: float = Field(default=2.0, gt=0, allow_inf_nan=False, description="|v| limit (m/s)")
+    workspace_length: float = Field(default=0.8, gt=0, allow_inf_nan=False,
+                                    description="largest |s| from the start pose (m)")
+    max_duration: float = Field(default=60.0, gt=0, allow_inf_nan=False,
+                                description="longest motion (s)")
+    max_samples: int = Field(default=15_001, ge=2, description="most samples in one recipe")
+    velocity_tolerance: float = Field(default=1e-3, gt=0, allow_inf_nan=False,
+                                      description="allowed |v − ∫a| (m/s)")
+    position_tolerance: float = Field(default=1e-4, gt=0, allow_inf_nan=False,
+                                      description="allowed |s − ∫v| (m)")
+    rest_tolerance: float = Field(default=1e-9, gt=0, allow_inf_nan=False,
+                                  description="|s[0]|, |v|, |a| at the ends counted as rest")
+
+
+DEFAULT_LIMITS = Limits()
+
+
+def _to_list(value: Any) -> Any:
+    return value.tolist() if isinstance(value, np.ndarray) else value
+
+
+Samples = Annotated[
+    tuple[Annotated[float, Field(allow_inf_nan=False)], ...], BeforeValidator(_to_list)
+]
+
+
+def _violation(field: str, index: int, value: float, limit: str, what: str) -> PydanticCustomError:
+    return PydanticCustomError(
+        "recipe_limit",
+        "{field}[{index}] = {value} {what} ({limit})",
+        {"field": field, "index": index, "value": f"{value:.6g}", "what": what, "limit": limit},
+    )
+
+
+class Recipe(BaseModel):
+    """One trial's motion. Build it with `Recipe.from_arrays` or load it with `Recipe.load`.
+
+    Limits other than the defaults come in through the validation context:
+    `Recipe.model_validate(data, context={"limits": limits})`.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+    schema_id: Literal["labd.recipe/1"] = Field(default=SCHEMA_ID, alias="schema")
+    name: str = Field(min_length=1, max_length=120, pattern=r"^[^\x00-\x1f\x7f]+$")
+    dt: float = Field(gt=0, allow_inf_nan=False, description="sample period (s)")
+    s: Samples = Field(description="position along the flask axis from the start pose (m)")
+    v: Samples = Field(description="velocity (m/s)")
+    a: Samples = Field(description="acceleration (m/s²)")
+    settle_s: float = Field(default=1.0, ge=0, le=60, allow_inf_nan=False,
+                            description="recording time after the motion ends (s)")
+    meta: dict[str, JsonValue] = Field(default_factory=dict, description="provenance")
+
+    @model_validator(mode="after")
+    def _check(self, info: ValidationInfo) -> Recipe:
+        limits = (info.context or {}).get("limits", DEFAULT_LIMITS)
+        check_limits(self, limits)
+        return self
+
+    @classmethod
+    def from_arrays(
+        cls,
+        name: str,
+        s: ArrayLike,
+        v: ArrayLike,
+        a: ArrayLike,
+        *,
+        dt: float = DEFAULT_LIMITS.dt,
+        settle_s: float = 1.0,
+        meta: dict[str, JsonValue] | None = None,
+        limits: Limits = DEFAULT_LIMITS,
+    ) -> Recipe:
+        """Build and validate a recipe from sampled s (m), v (m/s) and a (m/s²)."""
+        data = {"name": name, "dt": dt, "s": np.asarray(s, dtype=float),
+                "v": np.asarray(v, dtype=float), "a": np.asarray(a, dtype=float),
+                "settle_s": settle_s, "meta": meta or {}}
+        return cls.model_validate(data, context={"limits": limits})
+
+    @classmethod
+    def load(cls, path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Recipe:
+        """Read and validate a recipe JSON file."""
+        return cls.model_validate_json(Path(path).read_bytes(), context={"limits": limits})
+
+    def save(self, path: str | Path) -> Path:
+        """Write the recipe as JSON; returns the path."""
+        path = Path(path)
+        path.write_text(self.to_json() + "\n")
+        return path
+
+    def to_json(self) -> str:
+        return self.model_dump_json(by_alias=True)
+
+    @cached_property
+    def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(s, v, a) as read-only float64 arrays."""
+        out = tuple(np.array(x, dtype=np.float64) for x in (self.s, self.v, self.a))
+        for arr in out:
+            arr.flags.writeable = False
+        return out  # type: ignore[return-value]
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.s)
+
+    @property
+    def duration(self) -> float:
+        """Motion time from the first to the last sample (s)."""
+        return (self.n_samples - 1) * self.dt
+
+    @property
+    def distance(self) -> float:
+        """Net displacement s[-1] (m)."""
+        return self.s[-1]
+
+    @property
+    def file_stem(self) -> str:
+        """The name made safe for a file name."""
+        return re.sub(r"[^A-Za-z0-9._-]+", "_", self.name).strip("._") or "recipe"
+
+    def mirrored(self) -> Recipe:
+        """The same motion reversed in direction (s, v, a negated), for alternating campaigns."""
+        s, v, a = self.arrays
+        meta = {**self.meta, "mirrored": not bool(self.meta.get("mirrored", False))}
+        return self.model_copy(update={"s": tuple(-s), "v": tuple(-v), "a": tuple(-a),
+                                       "meta": meta})
+
+
+def json_schema() -> dict[str, Any]:
+    """The recipe's JSON Schema, as `labd plan schema` prints it."""
+    return Recipe.model_json_schema(by_alias=True)
+
+
+def check_limits(recipe: Recipe, limits: Limits) -> None:
+    """Raise PydanticCustomError on the first structural or limit violation of `recipe`."""
+    n = len(recipe.s)
+    if len(recipe.v) != n or len(recipe.a) != n:
+        raise PydanticCustomError(
+            "recipe_shape", "s, v and a must have equal lengths, got {ns}, {nv} and {na}",
+            {"ns": n, "nv": len(recipe.v), "na": len(recipe.a)})
+    if n < 2:
+        raise PydanticCustomError("recipe_shape", "a recipe needs at least 2 samples, got {n}",
+                                  {"n": n})
+    if n > limits.max_samples:
+        raise PydanticCustomError(
+            "recipe_limit", "recipe has {n} samples, more than max_samples = {limit}",
+            {"n": n, "limit": limits.max_samples})
+    if not np.isclose(recipe.dt, limits.dt, rtol=1e-9, atol=0):
+        raise PydanticCustomError(
+            "recipe_limit", "dt = {dt} s must equal the controller cycle {cycle} s",
+            {"dt": recipe.dt, "cycle": limits.dt})
+    duration = (n - 1) * recipe.dt
+    if duration > limits.max_duration * (1 + 1e-12):
+        raise PydanticCustomError(
+            "recipe_limit", "duration {duration} s exceeds max_duration = {limit} s",
+            {"duration": f"{duration:.3f}", "limit": limits.max_duration})
+
+    s, v, a = (np.asarray(x) for x in (recipe.s, recipe.v, recipe.a))
+    rest = limits.rest_tolerance
+    for field, arr in (("s", s[:1]), ("v", v[[0, -1]]), ("a", a[[0, -1]])):
+        bad = np.flatnonzero(np.abs(arr) > rest)
+        if bad.size:
+            index = 0 if bad[0] == 0 else n - 1
+            raise _violation(field, index, float(arr[bad[0]]), f"|{field}| ≤ {rest:g}",
+                             "is not at rest at the start" if index == 0 else
+                             "is not at rest at the end")
+
+    jerk = np.diff(a) / recipe.dt
+    _check_bound("a", a, limits.a_max, "a_max", "m/s²")
+    _check_bound("jerk", jerk, limits.j_max, "j_max", "m/s³", index_offset=1)
+    _check_bound("v", v, limits.v_max, "v_max", "m/s")
+    _check_bound("s", s, limits.workspace_length, "workspace_length", "m")
+
+    # a is linear between samples; then ∫a is exact by the trapezoid rule and ∫v by the trapezoid
+    # rule plus its cubic correction, so a generator's exact profile passes at rounding level.
+    dt = recipe.dt
+    v_from_a = np.concatenate([[0.0], np.cumsum(0.5 * dt * (a[1:] + a[:-1]))])
+    _check_bound("v", v - v_from_a, limits.velocity_tolerance, "velocity_tolerance", "m/s",
+                 what="differs from the integral of a by more than")
+    steps = 0.5 * dt * (v[1:] + v[:-1]) + dt**2 / 12 * (a[:-1] - a[1:])
+    s_from_v = np.concatenate([[0.0], np.cumsum(steps)])
+    _check_bound("s", s - s_from_v, limits.position_tolerance, "position_tolerance", "m",
+                 what="differs from the integral of v by more than")
+
+
+def _check_bound(field: str, values: FloatArray, bound: float, name: str, unit: str, *,
+                 index_offset: int = 0, what: str = "exceeds") -> None:
+    over = np.flatnonzero(np.abs(values) > bound * (1 + 1e-9))
+    if over.size:
+        i = int(over[0])
+        raise _violation(field, i + index_offset, float(values[i]), f"{name} = {bound:g} {unit}",
+                         f"{what} the limit" if what == "exceeds" else what)
