@@ -52,8 +52,10 @@ def modal_table(model: MSDModel) -> str:
     t = model.tank
     lines = [
         f"tank L = {t.length * 1e3:.1f} mm, ℓ = {t.width * 1e3:.1f} mm,"
-        f" h = {t.fill_height * 1e3:.1f} mm; m_F = {model.m_fluid * 1e3:.2f} g, m_0 = {model.m_rigid * 1e3:.2f} g",
-        f"{'mode':>4}  {'f (Hz)':>8}  {'ω (rad/s)':>9}  {'ζ':>7}  {'m_n/m_F':>8}  {'η_n/x_n':>8}",
+        f" h = {t.fill_height * 1e3:.1f} mm; m_F = {model.m_fluid * 1e3:.2f} g,"
+        f" m_0 = {model.m_rigid * 1e3:.2f} g",
+        f"{'mode':>4}  {'f (Hz)':>8}  {'ω (rad/s)':>9}  {'ζ':>7}  {'m_n/m_F':>8}"
+        f"  {'η_n/x_n':>8}",
     ]
     for n in range(model.n_modes):
         lines.append(
