@@ -1,0 +1,93 @@
+"""A campaign: an ordered list of recipes plus the policy the scheduler runs them under.
+
+Campaigns are written in TOML under `recipes/campaigns/` or submitted over ZeroMQ. A TOML campaign
+names its trials by recipe file (relative to the TOML file); the policy says how often to repeat
+the list, whether to alternate direction, how to decide the liquid has settled, and how to retry.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from plans.recipe import DEFAULT_LIMITS, Limits, Recipe
+
+
+class SettleRule(BaseModel):
+    """When the liquid counts as settled before a trial starts.
+
+    With a camera: |η| below `threshold_m` for `hold_s`, giving up after `timeout_s`. With no
+    camera (or `mode = "model"`): wait `model_cycles`/(ζω₁) seconds after the last motion.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    mode: Literal["auto", "camera", "model"] = "auto"
+    threshold_m: float = Field(default=0.0005, gt=0, le=0.05, allow_inf_nan=False)
+    hold_s: float = Field(default=0.5, ge=0, le=60, allow_inf_nan=False)
+    timeout_s: float = Field(default=60.0, gt=0, le=3600, allow_inf_nan=False)
+    model_cycles: float = Field(default=4.0, gt=0, le=50, allow_inf_nan=False)
+
+
+class RetryPolicy(BaseModel):
+    """How a failed trial is retried: up to `max_attempts` runs in all, `backoff_s` apart."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    max_attempts: int = Field(default=2, ge=1, le=10)
+    backoff_s: float = Field(default=2.0, ge=0, le=600, allow_inf_nan=False)
+
+
+class CampaignPolicy(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    repeat: int = Field(default=1, ge=1, le=10_000, description="passes over the recipe list")
+    alternate: bool = Field(default=True,
+                            description="mirror every other trial so the arm shuttles in place")
+    settle: SettleRule = SettleRule()
+    retry: RetryPolicy = RetryPolicy()
+
+
+class Campaign(BaseModel):
+    """A named, ordered list of validated recipes and the policy to run them with."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9._-]+$")
+    policy: CampaignPolicy = CampaignPolicy()
+    recipes: list[Recipe] = Field(min_length=1, max_length=10_000)
+
+    def trials(self) -> list[Recipe]:
+        """Every trial in run order: the list `repeat` times, with alternate ones mirrored."""
+        out: list[Recipe] = []
+        for _ in range(self.policy.repeat):
+            for recipe in self.recipes:
+                mirror = self.policy.alternate and len(out) % 2 == 1
+                out.append(recipe.mirrored() if mirror else recipe)
+        return out
+
+
+class _TrialEntry(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    recipe: Path
+
+
+class _CampaignFile(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str
+    policy: CampaignPolicy = CampaignPolicy()
+    trial: list[_TrialEntry] = Field(min_length=1)
+
+
+def load_campaign(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Campaign:
+    """Read a campaign TOML; recipe paths are relative to the TOML file's folder."""
+    path = Path(path)
+    with path.open("rb") as f:
+        spec = _CampaignFile.model_validate(tomllib.load(f))
+    recipes = [Recipe.load(path.parent / entry.recipe, limits=limits) for entry in spec.trial]
+    return Campaign(name=spec.name, policy=spec.policy, recipes=recipes)
