@@ -45,8 +45,9 @@ class CampaignPolicy(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     repeat: int = Field(default=1, ge=1, le=10_000, description="passes over the recipe list")
-    alternate: bool = Field(default=True,
-                            description="mirror every other trial so the arm shuttles in place")
+    alternate: bool = Field(
+        default=True,
+        description="mirror a trial that would leave the workspace, so the arm shuttles in place")
     settle: SettleRule = SettleRule()
     retry: RetryPolicy = RetryPolicy()
 
@@ -61,13 +62,9 @@ class Campaign(BaseModel):
     recipes: list[Recipe] = Field(min_length=1, max_length=10_000)
 
     def trials(self) -> list[Recipe]:
-        """Every trial in run order: the list `repeat` times, with alternate ones mirrored."""
-        out: list[Recipe] = []
-        for _ in range(self.policy.repeat):
-            for recipe in self.recipes:
-                mirror = self.policy.alternate and len(out) % 2 == 1
-                out.append(recipe.mirrored() if mirror else recipe)
-        return out
+        """Every trial in run order: the recipe list `repeat` times. Mirroring is decided by the
+        scheduler, which knows where the arm is."""
+        return [recipe for _ in range(self.policy.repeat) for recipe in self.recipes]
 
 
 class _TrialEntry(BaseModel):
