@@ -1,0 +1,62 @@
+"""sd_notify against a real datagram socket, as systemd would hold it."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from pathlib import Path
+
+import pytest
+
+from labd.sdnotify import Notifier
+
+
+@pytest.fixture
+def notify_socket(tmp_path: Path):
+    path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(2.0)
+    yield path, sock
+    sock.close()
+
+
+def test_messages_arrive_as_key_value_lines(notify_socket) -> None:
+    path, sock = notify_socket
+    notifier = Notifier({"NOTIFY_SOCKET": str(path)})
+    notifier.ready("idle")
+    lines = sock.recv(4096).decode().splitlines()
+    assert "READY=1" in lines and "STATUS=idle" in lines
+    notifier.stopping()
+    assert "STOPPING=1" in sock.recv(4096).decode().splitlines()
+    notifier.close()
+
+
+async def test_watchdog_pings_at_half_the_interval(notify_socket) -> None:
+    path, sock = notify_socket
+    notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000"})
+    assert notifier.watchdog_interval_s == pytest.approx(0.05)
+    task = asyncio.create_task(notifier.watchdog())
+    await asyncio.sleep(0.18)
+    task.cancel()
+    sock.setblocking(False)
+    pings = []
+    while True:
+        try:
+            pings.append(sock.recv(4096))
+        except BlockingIOError:
+            break
+    assert len(pings) >= 2 and all(p == b"WATCHDOG=1" for p in pings)
+
+
+def test_without_a_socket_everything_is_a_no_op() -> None:
+    notifier = Notifier({})
+    assert not notifier.enabled and notifier.watchdog_interval_s is None
+    notifier.ready()
+
+
+def test_watchdog_for_another_pid_is_ignored(notify_socket) -> None:
+    path, _ = notify_socket
+    notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000",
+                         "WATCHDOG_PID": "1"})
+    assert notifier.watchdog_interval_s is None
