@@ -1,0 +1,226 @@
+"""The digital twin's liquid "truth": how the simulated flask really sloshes.
+
+It is the analytic MSD model (`plans.models.MSDModel`) with the flaws the seed found in its real
+flask (seed §4.1) put back in, so that validating the analytic model against the twin has a real
+mismatch to find:
+
+- a phase lag: a transport delay on the acceleration (and, if configured, shifted natural
+  frequencies);
+- peaks that the model overestimates: a modal gain below one;
+- slower decay than predicted: less damping than the ζ law gives;
+- a mild amplitude nonlinearity: a hardening spring on the first mode (shallow fill, h/L below
+  0.3368, hardens) and crests that rise higher than troughs sink.
+
+Each mode obeys
+
+    ẍ_n + 2ζ'ω'_n ẋ_n + ω'_n² (1 + κ_n (η_0/h)²) x_n = −a(t − τ)
+
+with ω' = frequency_scale·ω, ζ' = damping_scale·ζ, κ only on mode 0, and the wall height is
+η_lin = gain_scale·Σ η_n,  η = η_lin + γ·η_lin²/h. Integrated with fixed-step RK4 (input linear
+between samples); SI units throughout.
+
+`LiquidTruth.simulate` runs a whole acceleration record (batch, offline); `LiquidTwin` follows
+position samples online, as the servo reports them, and answers η at any later host time.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from plans.models import MSDModel
+from plans.models.modal_filter import as_signal
+
+FloatArray = NDArray[np.float64]
+
+
+class LiquidTruthConfig(BaseModel):
+    """How the twin's liquid departs from the analytic model. All 1 / 0 gives the model back.
+
+    The defaults are calibrated so that the analytic model against the twin, on a mixed set of
+    profiles, lands near the seed's Table 1 (see `drivers.twin.calibration`).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    frequency_scale: float = Field(default=1.0, gt=0.5, le=2.0, allow_inf_nan=False,
+                                   description="true ω_n / model ω_n")
+    damping_scale: float = Field(default=0.55, ge=0.0, le=10.0, allow_inf_nan=False,
+                                 description="true ζ / model ζ (below 1: slower decay)")
+    gain_scale: float = Field(default=0.93, gt=0.0, le=2.0, allow_inf_nan=False,
+                              description="true η per mode / model η per mode")
+    delay_s: float = Field(default=0.03, ge=0.0, le=0.5, allow_inf_nan=False,
+                           description="transport delay on the acceleration (s)")
+    hardening: float = Field(default=0.22, ge=-0.5, le=5.0, allow_inf_nan=False,
+                             description="κ: first-mode stiffness grows by κ·(η_0/h)²")
+    crest_asymmetry: float = Field(default=0.1, ge=-1.0, le=1.0, allow_inf_nan=False,
+                                   description="γ: η = η_lin + γ·η_lin²/h")
+    max_step_s: float = Field(default=0.002, gt=0.0, le=0.01, allow_inf_nan=False,
+                              description="longest RK4 step (s)")
+
+
+class LiquidTruth:
+    """The truth model of one tank: the analytic `model`'s modes, altered by `config`."""
+
+    def __init__(self, model: MSDModel, config: LiquidTruthConfig | None = None) -> None:
+        self.model = model
+        self.config = config or LiquidTruthConfig()
+        c = self.config
+        self.omega: FloatArray = model.omega * c.frequency_scale
+        self.zeta: FloatArray = model.zeta * c.damping_scale
+        self.gain: FloatArray = model.eta_gain * c.gain_scale
+        self.kappa: FloatArray = np.zeros(model.n_modes)
+        self.kappa[0] = c.hardening
+        self._h = model.tank.fill_height
+
+    @cached_property
+    def n_modes(self) -> int:
+        return self.model.n_modes
+
+    def zero_state(self, batch: tuple[int, ...] = ()) -> FloatArray:
+        """Liquid at rest: modal state [x_n (m), ẋ_n (m/s)], shape (*batch, n_modes, 2)."""
+        return np.zeros((*batch, self.n_modes, 2))
+
+    def eta(self, state: FloatArray) -> FloatArray:
+        """Wall height η (m) of modal states of shape (..., n_modes, 2)."""
+        linear = np.einsum("...m,m->...", state[..., 0], self.gain)
+        return linear + self.config.crest_asymmetry * linear**2 / self._h
+
+    def _derivative(self, state: FloatArray, acc: FloatArray) -> FloatArray:
+        x, v = state[..., 0], state[..., 1]
+        eta0 = self.model.eta_gain[0] * x[..., :1]
+        stiffness = self.omega**2 * (1.0 + self.kappa * (eta0 / self._h) ** 2)
+        dv = -2.0 * self.zeta * self.omega * v - stiffness * x - acc[..., None]
+        return np.stack((v, dv), axis=-1)
+
+    def step(self, state: FloatArray, a0: ArrayLike, a1: ArrayLike, dt: float) -> FloatArray:
+        """Advance `state` by `dt` s with the (already delayed) acceleration going linearly from
+        `a0` to `a1` (m/s²). Steps longer than `max_step_s` are split."""
+        n = max(1, math.ceil(dt / self.config.max_step_s - 1e-9))
+        h = dt / n
+        a0 = np.asarray(a0, dtype=np.float64)
+        da = (np.asarray(a1, dtype=np.float64) - a0) / n
+        for i in range(n):
+            lo = a0 + i * da
+            mid, hi = lo + 0.5 * da, lo + da
+            k1 = self._derivative(state, lo)
+            k2 = self._derivative(state + 0.5 * h * k1, mid)
+            k3 = self._derivative(state + 0.5 * h * k2, mid)
+            k4 = self._derivative(state + h * k3, hi)
+            state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return state
+
+    def simulate(self, acc: ArrayLike, dt: float) -> FloatArray:
+        """True η (m) for accelerations `acc` (m/s², last axis time) sampled every `dt` s, liquid at
+        rest before the first sample. Leading axes are a batch."""
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive finite sample period in s, got {dt!r}")
+        a = delayed(as_signal(acc), dt, self.config.delay_s)
+        state = self.zero_state(a.shape[:-1])
+        out = np.empty_like(a)
+        out[..., 0] = self.eta(state)
+        for k in range(1, a.shape[-1]):
+            state = self.step(state, a[..., k - 1], a[..., k], dt)
+            out[..., k] = self.eta(state)
+        return out
+
+
+def delayed(acc: FloatArray, dt: float, delay_s: float) -> FloatArray:
+    """`acc` (last axis time, period `dt`) delayed by `delay_s`, linear between samples, and zero
+    before the record starts."""
+    if delay_s == 0.0:
+        return acc
+    t = np.arange(acc.shape[-1]) * dt
+    rows = acc.reshape(-1, acc.shape[-1])
+    shifted = np.stack([np.interp(t - delay_s, t, row, left=0.0) for row in rows])
+    return shifted.reshape(acc.shape)
+
+
+class LiquidTwin:
+    """The truth model following the flask's measured position online.
+
+    `add_motion(t_ns, s_m)` takes the flask's position s along its axis (m) at host monotonic time
+    `t_ns`, as the servo reports it. The acceleration is estimated by a least-squares parabola
+    through the last `window` samples, which tolerates uneven sample times, and is assigned to the
+    window's centre; the truth's own delay (at least half a window) keeps that causal.
+    `eta_at(t_ns)` integrates the liquid up to `t_ns` and returns η (m). Both may be called from
+    different threads. Before any motion the flask is at rest.
+    """
+
+    def __init__(self, truth: LiquidTruth, *, window: int = 7) -> None:
+        if window < 3 or window % 2 == 0:
+            raise ValueError(f"window must be an odd number of samples ≥ 3, got {window}")
+        self.truth = truth
+        self._lock = threading.Lock()
+        self._positions: deque[tuple[int, float]] = deque(maxlen=window)
+        self._acc: deque[tuple[int, float]] = deque()
+        self._state = truth.zero_state()
+        self._t_ns: int | None = None
+        self._delay_ns = round(truth.config.delay_s * 1e9)
+
+    def add_motion(self, t_ns: int, s_m: float) -> None:
+        """One position sample of the flask (m) at host monotonic time `t_ns` (ns)."""
+        if not math.isfinite(s_m):
+            raise ValueError(f"s_m must be finite, got {s_m!r}")
+        with self._lock:
+            if self._positions and t_ns <= self._positions[-1][0]:
+                return  # a repeated or out-of-order sample carries nothing new
+            if not self._positions:
+                self._acc.append((t_ns, 0.0))
+                if self._t_ns is None:
+                    self._t_ns = t_ns
+            self._positions.append((t_ns, s_m))
+            if len(self._positions) == self._positions.maxlen:
+                self._acc.append(self._centre_acceleration())
+
+    def _centre_acceleration(self) -> tuple[int, float]:
+        samples = self._positions
+        centre = samples[len(samples) // 2][0]
+        tau = np.array([(t - centre) * 1e-9 for t, _ in samples])
+        s = np.array([x for _, x in samples])
+        curvature = np.polyfit(tau, s, 2)[0]
+        return centre, 2.0 * float(curvature)
+
+    def eta_at(self, t_ns: int) -> float:
+        """True η (m) at host monotonic time `t_ns`. Times before the last query return the
+        state at the last query (the liquid cannot be rewound)."""
+        with self._lock:
+            if self._t_ns is None:
+                self._t_ns = t_ns
+            if t_ns > self._t_ns:
+                self._advance(t_ns)
+            return float(self.truth.eta(self._state))
+
+    def _acc_at(self, t_ns: int) -> float:
+        """The delayed acceleration a(t − τ), linear between estimates, held after the last."""
+        target = t_ns - self._delay_ns
+        acc = self._acc
+        if not acc or target <= acc[0][0]:
+            return 0.0
+        if target >= acc[-1][0]:
+            return acc[-1][1]
+        for (t0, a0), (t1, a1) in zip(acc, list(acc)[1:], strict=False):
+            if t0 <= target <= t1:
+                return a0 + (a1 - a0) * (target - t0) / (t1 - t0)
+        return acc[-1][1]
+
+    def _advance(self, t_ns: int) -> None:
+        step_ns = round(self.truth.config.max_step_s * 1e9)
+        t = self._t_ns
+        assert t is not None
+        a_prev = self._acc_at(t)
+        while t < t_ns:
+            t_next = min(t + step_ns, t_ns)
+            a_next = self._acc_at(t_next)
+            self._state = self.truth.step(self._state, a_prev, a_next, (t_next - t) * 1e-9)
+            t, a_prev = t_next, a_next
+        self._t_ns = t
+        # Keep only the estimates the next step can still need.
+        while len(self._acc) > 2 and self._acc[1][0] <= t - self._delay_ns:
+            self._acc.popleft()
