@@ -1,0 +1,20 @@
+"""Optimal control of sloshing (seed §3.2): time-optimal, fixed-time slosh minimisation, mixing
+maximisation, and the hybrid with ZV input shaping.
+
+The MSD model is linear and discretised exactly (first-order hold on the 4 ms grid), so the
+time-optimal and slosh problems are convex and are solved to their global optimum on the grid:
+the slosh goal as one sparse QP (Clarabel), the time goal by bisection on the number of samples
+over always-feasible LPs. Mixing is non-convex and is refined by CasADi + IPOPT (multiple
+shooting) from a convex warm start. The seed's own method, single shooting with RK4 and IPOPT,
+is kept as `plans.ocp.baseline` for comparison.
+
+    from plans.ocp import OCPProblem, plan
+    recipe = plan(OCPProblem(goal="time", distance=0.6, eta_max=0.005))
+"""
+
+from plans.ocp.errors import InfeasibleError, PlanningError, SolverError
+from plans.ocp.plan import plan
+from plans.ocp.problem import CostWeights, Goal, OCPProblem
+
+__all__ = ["CostWeights", "Goal", "InfeasibleError", "OCPProblem", "PlanningError",
+           "SolverError", "plan"]

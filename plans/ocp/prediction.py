@@ -1,0 +1,123 @@
+"""Exact linear prediction of the MSD model and of the kinematics on the sample grid.
+
+The acceleration a is linear between samples (the controller interpolates linearly, and the
+model's FOH discretisation assumes the same), so every map here is exact, not an approximation:
+
+- modes: ξ_{k+1} = Φ ξ_k + G0 a_k + G1 a_{k+1} (`plans.models.modal_filter.foh_matrices`);
+- velocity: v_{k+1} = v_k + dt/2·(a_k + a_{k+1}) (the trapezoid rule is exact for linear a);
+- position: s_{k+1} = s_k + dt/2·(v_k + v_{k+1}) + dt²/12·(a_k − a_{k+1}) (trapezoid plus its
+  cubic correction), the same rules `plans.recipe.check_limits` applies.
+
+The modal state is scaled so the optimisers see numbers near one: for mode n,
+ξ = [gain_n·x_n, gain_n·ẋ_n/ω_n]/η_ref, so η/η_ref = Σ_n ξ_{2n} and
+η̇/(ω₁η_ref) = Σ_n (ω_n/ω₁)·ξ_{2n+1}.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import block_diag
+
+from plans.models import MSDModel
+from plans.models.modal_filter import foh_matrices
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ModalPrediction:
+    """The scaled, exactly discretised modes of one model at one sample period.
+
+    `phi` (n×n), `g0` and `g1` (n,) advance the scaled state one sample; `eta_row` and
+    `rate_row` (n,) read η/η_ref and η̇/(ω₁η_ref) from it; `scale` (n,) turns a scaled state back
+    into the model's [x_n (m), ẋ_n (m/s)] layout: z = ξ / scale.
+    """
+
+    dt: float
+    eta_ref: float
+    phi: FloatArray
+    g0: FloatArray
+    g1: FloatArray
+    eta_row: FloatArray
+    rate_row: FloatArray
+    scale: FloatArray
+
+    @classmethod
+    def from_model(cls, model: MSDModel, dt: float, eta_ref: float) -> ModalPrediction:
+        """Discretise `model` at `dt` (s) with states scaled by `eta_ref` (m)."""
+        parts = [foh_matrices(w, z, dt) for w, z in zip(model.omega, model.zeta, strict=True)]
+        scale = np.column_stack([model.eta_gain, model.eta_gain / model.omega]).ravel() / eta_ref
+        phi = block_diag(*(p for p, _, _ in parts))
+        phi = scale[:, None] * phi / scale[None, :]
+        g0 = scale * np.concatenate([g for _, g, _ in parts])
+        g1 = scale * np.concatenate([g for _, _, g in parts])
+        n = 2 * model.n_modes
+        eta_row = np.zeros(n)
+        eta_row[0::2] = 1.0
+        rate_row = np.zeros(n)
+        rate_row[1::2] = model.omega / model.omega[0]
+        return cls(dt, eta_ref, phi, g0, g1, eta_row, rate_row, scale)
+
+    @property
+    def n_state(self) -> int:
+        return len(self.g0)
+
+    def free_response(self, rows: FloatArray, n_steps: int) -> FloatArray:
+        """rows·Φ^j for j = 1 … n_steps, shape (n_steps, n_state).
+
+        With the robot at rest after the motion (a = 0), the output `rows·ξ` j samples after the
+        last one is this matrix's j-th row times the terminal state.
+        """
+        out = np.empty((n_steps, self.n_state))
+        current = rows.copy()
+        for j in range(n_steps):
+            current = current @ self.phi
+            out[j] = current
+        return out
+
+    def predict(self, acc: FloatArray) -> FloatArray:
+        """Scaled states ξ_k at every sample for accelerations `acc` (m/s²), from rest.
+
+        A plain recursion, used to warm-start the shooting solvers and to check them.
+        """
+        states = np.zeros((len(acc), self.n_state))
+        for k in range(len(acc) - 1):
+            states[k + 1] = self.phi @ states[k] + self.g0 * acc[k] + self.g1 * acc[k + 1]
+        return states
+
+
+def integrate(acc: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Velocity (m/s) and position (m) from rest for piecewise-linear `acc` (m/s²), exactly.
+
+    The last axis is time; leading axes are a batch.
+    """
+    a = np.asarray(acc, dtype=np.float64)
+    zero = np.zeros((*a.shape[:-1], 1))
+    v = np.concatenate([zero, np.cumsum(0.5 * dt * (a[..., 1:] + a[..., :-1]), axis=-1)], axis=-1)
+    steps = 0.5 * dt * (v[..., 1:] + v[..., :-1]) + dt**2 / 12 * (a[..., :-1] - a[..., 1:])
+    s = np.concatenate([zero, np.cumsum(steps, axis=-1)], axis=-1)
+    return v, s
+
+
+def terminal_map(n_samples: int, dt: float) -> FloatArray:
+    """The 2×n matrix taking the accelerations (m/s²) to the terminal [v_N (m/s), s_N (m)]."""
+    v, s = integrate(np.eye(n_samples), dt)
+    return np.vstack([v[:, -1], s[:, -1]])
+
+
+def hit_endpoints(acc: FloatArray, dt: float, distance: float) -> FloatArray:
+    """`acc` with a_0 = a_N = 0, corrected by the least change that makes v_N = 0, s_N = distance.
+
+    Solvers meet equality constraints to their tolerance (about 1e-9); this makes them hold to
+    rounding, so the recipe ends exactly at rest at the requested distance.
+    """
+    a = np.array(acc, dtype=np.float64)
+    a[0] = a[-1] = 0.0
+    full = terminal_map(len(a), dt)
+    interior = full[:, 1:-1]
+    miss = np.array([0.0, distance]) - full @ a
+    a[1:-1] += interior.T @ np.linalg.solve(interior @ interior.T, miss)
+    return a
