@@ -1,0 +1,209 @@
+"""The controller emulator: the model, its 4 ms tick thread and its two loopback servers.
+
+    with Emulator() as emu:                      # or `async with`, or start()/stop()
+        host, port = emu.command_address         # AS command channel (PROTOCOL.md)
+        host, port = emu.rtc_address             # RTC endpoint for EmulatorKrnx
+        emu.add_motion_listener(twin.on_motion)  # called every tick from the tick thread
+
+Ports default to 0 (the OS picks free ones); the bound addresses are the properties above.
+Fault injection for tests: `drop_link()`, `press_estop()`, `inject_error()`, `stall()`,
+`set_drift_ppm()`, `garble_replies()`, `refuse_connections()`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
+
+import structlog
+
+from drivers.kawasaki.emulator.command_server import CommandServer
+from drivers.kawasaki.emulator.config import EmulatorConfig
+from drivers.kawasaki.emulator.controller import ControllerModel, CyclicState
+from drivers.kawasaki.emulator.rtc_server import ReceivedSample, RtcServer
+from drivers.kawasaki.pose import Pose
+
+log = structlog.get_logger(__name__)
+
+MotionListener = Callable[[int, Pose], None]
+_Server = TypeVar("_Server", CommandServer, RtcServer)
+
+
+@dataclass(frozen=True, slots=True)
+class MotionSample:
+    """The servo's actual motion at one tick."""
+
+    t_ns: int  # host monotonic time of the tick
+    pose: Pose  # actual tool pose (SI)
+    joints: tuple[float, ...]  # actual joints (rad)
+    rtc_switch: bool
+
+
+class Emulator:
+    def __init__(self, config: EmulatorConfig | None = None, *, host: str = "127.0.0.1",
+                 command_port: int = 0, rtc_port: int = 0) -> None:
+        self.config = config or EmulatorConfig()
+        self.model = ControllerModel(self.config)
+        self._host, self._ports = host, (command_port, rtc_port)
+        self.command_server: CommandServer | None = None
+        self.rtc_server: RtcServer | None = None
+        self._listeners: list[MotionListener] = []
+        self._latest: MotionSample | None = None
+        self._latest_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._stalled = threading.Event()
+        self._period_ns = self._drifted_period(self.config.drift_ppm)
+        self._thread: threading.Thread | None = None
+        self.tick_times_ns: list[int] = []
+
+    # --- lifecycle ---------------------------------------------------------------------
+
+    def start(self) -> Emulator:
+        if self._thread is not None:
+            raise RuntimeError("the emulator is already running")
+        self.command_server = CommandServer(self.model, self._host, self._ports[0])
+        self.rtc_server = RtcServer(self.model, self._host, self._ports[1])
+        self.command_server.start()
+        self.rtc_server.start()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._tick_loop, name="emu-tick", daemon=True)
+        self._thread.start()
+        log.info("kawasaki.emulator.started", command=self.command_address, rtc=self.rtc_address)
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._stalled.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        for server in (self.command_server, self.rtc_server):
+            if server is not None:
+                server.stop()
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    async def __aenter__(self) -> Emulator:
+        return await asyncio.to_thread(self.start)
+
+    async def __aexit__(self, *exc: object) -> None:
+        await asyncio.to_thread(self.stop)
+
+    @property
+    def command_address(self) -> tuple[str, int]:
+        return self._require(self.command_server).address
+
+    @property
+    def rtc_address(self) -> tuple[str, int]:
+        return self._require(self.rtc_server).address
+
+    @staticmethod
+    def _require(server: _Server | None) -> _Server:
+        if server is None:
+            raise RuntimeError("the emulator is not started")
+        return server
+
+    # --- the twin's view ---------------------------------------------------------------
+
+    def add_motion_listener(self, callback: MotionListener) -> None:
+        """Call `callback(t_ns, actual_pose)` after every tick, from the tick thread.
+
+        Keep it short (well under a millisecond): it runs inside the controller's cycle.
+        """
+        self._listeners.append(callback)
+
+    def remove_motion_listener(self, callback: MotionListener) -> None:
+        self._listeners.remove(callback)
+
+    def latest_motion(self) -> MotionSample | None:
+        """The most recent tick's actual motion (thread-safe)."""
+        with self._latest_lock:
+            return self._latest
+
+    def rtc_start_pose(self) -> Pose | None:
+        """The pose the current (or last) RTC session's compensation is relative to."""
+        with self.model.lock:
+            return self.model.rtc_start_pose
+
+    def received_samples(self) -> list[ReceivedSample]:
+        """Every compensation sample that reached the controller, in order of arrival."""
+        return list(self._require(self.rtc_server).received)
+
+    # --- fault injection ---------------------------------------------------------------
+
+    def drop_link(self) -> None:
+        """Cut the RTC link (the KRNX connection) now."""
+        self._require(self.rtc_server).drop_link()
+
+    def drop_command_link(self) -> None:
+        self._require(self.command_server).drop_connections()
+
+    def refuse_connections(self, command: int = 0, rtc: int = 0) -> None:
+        """Close the next `command` / `rtc` connections right after accepting them."""
+        self._require(self.command_server).refuse(command)
+        self._require(self.rtc_server).refuse(rtc)
+
+    def garble_replies(self, count: int = 1) -> None:
+        self._require(self.command_server).garble(count)
+
+    def press_estop(self) -> None:
+        self.model.set_estop(True)
+
+    def release_estop(self) -> None:
+        self.model.set_estop(False)
+
+    def inject_error(self, code: int) -> None:
+        self.model.raise_error(code)
+
+    def stall(self, stalled: bool = True) -> None:
+        """Freeze (or resume) the controller's cycle: no ticks, no cyclic data."""
+        if stalled:
+            self._stalled.set()
+        else:
+            self._stalled.clear()
+
+    def set_drift_ppm(self, ppm: float) -> None:
+        if not -5000 <= ppm <= 5000:
+            raise ValueError(f"drift {ppm} ppm must be within ±5000")
+        self._period_ns = self._drifted_period(ppm)
+
+    def _drifted_period(self, ppm: float) -> int:
+        return round(self.config.cycle * 1e9 * (1 + ppm * 1e-6))
+
+    # --- the cycle ---------------------------------------------------------------------
+
+    def _tick_loop(self) -> None:
+        deadline = time.monotonic_ns()
+        while not self._stop.is_set():
+            deadline += self._period_ns
+            remaining = deadline - time.monotonic_ns()
+            if remaining > 0:
+                time.sleep(remaining / 1e9)
+            if self._stalled.is_set():
+                while self._stalled.is_set() and not self._stop.is_set():
+                    time.sleep(0.001)
+                deadline = time.monotonic_ns()
+                continue
+            now = time.monotonic_ns()
+            state = self.model.tick(now)
+            self._publish(state)
+
+    def _publish(self, state: CyclicState) -> None:
+        assert self.rtc_server is not None
+        self.rtc_server.publish(state)
+        pose = Pose.from_krnx(state.xyzoat)
+        with self._latest_lock:
+            self._latest = MotionSample(state.t_ns, pose, state.ang, state.rtc_switch)
+        for listener in list(self._listeners):
+            try:
+                listener(state.t_ns, pose)
+            except Exception:  # a broken listener must not stop the controller
+                log.exception("kawasaki.emulator.listener_failed")

@@ -1,0 +1,217 @@
+"""The emulator's RTC endpoint: what libkrnx talks to on a real F60 (PROTOCOL.md).
+
+One client at a time on loopback TCP (a new connection replaces the old one). The reader thread
+answers JSON requests and queues compensation samples; the tick thread calls `publish()` with the
+cyclic state after every tick. Every sample received is recorded with its arrival time, so tests
+can prove what was (and was not) sent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from drivers.kawasaki.emulator.controller import (
+    AXES,
+    ControllerModel,
+    CyclicState,
+    RefusedError,
+)
+from drivers.kawasaki.faults import KinematicsError, ProtocolError
+from drivers.kawasaki.krnx_codes import KrnxCode
+from drivers.kawasaki.pose import Pose
+from drivers.kawasaki.rtc_wire import (
+    COMP,
+    COMP_SAMPLE,
+    JSON,
+    PANEL_CYCLE,
+    PANEL_ERROR,
+    PANEL_ESTOP,
+    PANEL_HELD,
+    PANEL_MOTOR,
+    PANEL_REPEAT,
+    FrameReader,
+    StateFrame,
+    json_frame,
+    parse_json,
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ReceivedSample:
+    seq: int
+    t_ns: int  # host monotonic arrival time
+    comp: tuple[float, ...]
+
+
+def state_frame(state: CyclicState) -> StateFrame:
+    p = state.panel
+    panel = (PANEL_ESTOP * p.estop | PANEL_HELD * p.held | PANEL_MOTOR * p.motor_on
+             | PANEL_REPEAT * p.repeat | PANEL_CYCLE * p.cycle | PANEL_ERROR * p.error)
+    return StateFrame(state.tick, state.t_ns, state.last_seq, state.buffer_length,
+                      state.rtc_switch, state.error_code, state.status_bits, state.underruns,
+                      state.ang, state.ang_ref, state.xyzoat, state.xyzoat_ref, panel)
+
+
+class RtcServer:
+    def __init__(self, model: ControllerModel, host: str = "127.0.0.1", port: int = 0,
+                 clock: Callable[[], int] = time.monotonic_ns) -> None:
+        self.model = model
+        self.clock = clock
+        self._listener = socket.create_server((host, port))
+        self.address: tuple[str, int] = self._listener.getsockname()[:2]
+        self._client: socket.socket | None = None
+        self._send_lock = threading.Lock()
+        self._running = False
+        self._refuse = 0
+        self._threads: list[threading.Thread] = []
+        self.received: deque[ReceivedSample] = deque(maxlen=200_000)
+        self.link_drops: list[int] = []  # monotonic ns of every injected drop
+
+    def start(self) -> None:
+        self._running = True
+        thread = threading.Thread(target=self._accept_loop, name="emu-rtc-accept", daemon=True)
+        thread.start()
+        self._threads.append(thread)
+
+    def stop(self) -> None:
+        self._running = False
+        with contextlib.suppress(OSError):  # on Linux, shutdown wakes the blocked accept()
+            self._listener.shutdown(socket.SHUT_RDWR)
+        self._listener.close()
+        self._disconnect()
+        for thread in self._threads:
+            thread.join(timeout=1.0)
+
+    def drop_link(self) -> None:
+        """Cut the client's connection now (the cable is pulled)."""
+        self.link_drops.append(self.clock())
+        self._disconnect()
+
+    def refuse(self, count: int) -> None:
+        self._refuse += count
+
+    @property
+    def connected(self) -> bool:
+        return self._client is not None
+
+    def publish(self, state: CyclicState) -> None:
+        client = self._client
+        if client is None:
+            return
+        try:
+            with self._send_lock:
+                client.sendall(state_frame(state).pack())
+        except OSError:
+            self._disconnect(client)
+
+    def _disconnect(self, only: socket.socket | None = None) -> None:
+        with self._send_lock:
+            client = self._client
+            if client is None or (only is not None and client is not only):
+                return
+            self._client = None
+        with contextlib.suppress(OSError):
+            client.shutdown(socket.SHUT_RDWR)
+        client.close()
+
+    def _accept_loop(self) -> None:
+        while self._running:
+            try:
+                client, _ = self._listener.accept()
+            except OSError:
+                return
+            if self._refuse > 0:
+                self._refuse -= 1
+                client.close()
+                continue
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._disconnect()
+            with self._send_lock:
+                self._client = client
+            thread = threading.Thread(target=self._serve, args=(client,), name="emu-rtc-client",
+                                      daemon=True)
+            thread.start()
+            self._threads = [t for t in self._threads if t.is_alive()] + [thread]
+
+    def _serve(self, client: socket.socket) -> None:
+        reader = FrameReader()
+        try:
+            while self._running:
+                data = client.recv(65536)
+                if not data:
+                    break
+                for kind, payload in reader.feed(data):
+                    if kind == COMP_SAMPLE:
+                        self._sample(payload)
+                    elif kind == JSON:
+                        reply = self._request(parse_json(payload))
+                        with self._send_lock:
+                            client.sendall(json_frame(reply))
+        except (OSError, ProtocolError):
+            pass
+        self._disconnect(client)
+
+    def _sample(self, payload: bytes) -> None:
+        if len(payload) != COMP.size:
+            raise ProtocolError(f"compensation frame is {len(payload)} bytes, not {COMP.size}")
+        seq, robot, *comp = COMP.unpack(payload)
+        self.received.append(ReceivedSample(seq, self.clock(), tuple(comp)))
+        if robot == 0:
+            self.model.push_comp(seq, np.array(comp, dtype=float))
+
+    def _request(self, message: dict[str, Any]) -> dict[str, Any]:
+        reply: dict[str, Any] = {"id": message.get("id"), "rc": int(KrnxCode.NOERROR), "as_err": 0}
+        try:
+            op = str(message.get("op"))
+            args = message.get("args") or {}
+            if not isinstance(args, dict):
+                raise ValueError("args must be an object")
+            if int(args.get("robot", 0)) != 0:
+                reply["rc"] = int(KrnxCode.E_NOROBOT)
+                return reply
+            reply["result"] = self._operation(op, args)
+        except RefusedError as exc:
+            reply.update(rc=int(KrnxCode.E_ASERROR), as_err=-1, detail=str(exc))
+        except KinematicsError as exc:
+            reply.update(rc=int(KrnxCode.E_CANNOTCAL), detail=str(exc))
+        except (ValueError, TypeError, KeyError) as exc:
+            reply.update(rc=int(KrnxCode.E_BADARGS), detail=str(exc))
+        return reply
+
+    def _operation(self, op: str, args: dict[str, Any]) -> Any:
+        m = self.model
+        if op == "hello":
+            return {"axes": AXES, "cycle_ms": round(m.config.cycle * 1000)}
+        if op == "set_rtc_info":
+            m.set_rtc_info(int(args["cyc"]), int(args["buf"]), int(args["interpolation"]))
+        elif op == "set_rtc_comp_mask":
+            m.set_comp_mask(int(args["mask"]))
+        elif op == "old_comp_clear":
+            m.old_comp_clear()
+        elif op == "get_rtc_comp_limit":
+            return [m.config.comp_step_limit] * AXES
+        elif op == "xyzoat_to_joint":
+            joints = m.arm.inverse(Pose.from_krnx(args["xyzoat"]), near=args["old_joint"])
+            return list(joints)
+        elif op == "joint_to_xyzoat":
+            return list(m.arm.forward(args["joint"]).to_krnx())
+        elif op == "execute":
+            m.execute(str(args["program"]))
+        elif op == "ereset":
+            m.ereset()
+        elif op == "hold":
+            m.hold()
+        elif op == "kill":
+            m.kill()
+        else:
+            raise ValueError(f"unknown operation {op!r}")
+        return None

@@ -1,0 +1,57 @@
+"""Typed faults of the Kawasaki driver. Every message says what happened and what to do next."""
+
+from __future__ import annotations
+
+from drivers.kawasaki.krnx_codes import describe
+
+
+class KawasakiError(Exception):
+    """Base class of every fault raised by `drivers.kawasaki`."""
+
+
+class ProtocolError(KawasakiError):
+    """The command channel received a reply that breaks PROTOCOL.md; the link is reset."""
+
+
+class CommandTimeoutError(KawasakiError):
+    """The controller did not answer in time; the link is reset."""
+
+
+class LinkDownError(KawasakiError):
+    """The command channel is not connected and reconnecting failed."""
+
+
+class CommandRejectedError(KawasakiError):
+    """The controller answered ERR: a well-formed refusal (bad state, bad argument, AS error)."""
+
+    def __init__(self, command: str, code: int, message: str) -> None:
+        super().__init__(f"controller refused {command}: ERR {code} {message}")
+        self.command = command
+        self.code = code
+        self.message = message
+
+
+class KrnxError(KawasakiError):
+    """A KRNX call returned an error code (KRNX_E_…)."""
+
+    def __init__(self, function: str, code: int, detail: str = "") -> None:
+        text = f"{function} returned {describe(code)}"
+        super().__init__(f"{text}: {detail}" if detail else text)
+        self.function = function
+        self.code = code
+
+
+class NotReadyError(KawasakiError):
+    """The robot is not in a state that allows the request (E-stop, error, motors off, …)."""
+
+
+class RecipeRejectedError(KawasakiError):
+    """The stream layer's independent check refused the recipe before anything moved."""
+
+
+class PoseMismatchError(KawasakiError):
+    """The robot is not at the start pose the trial expects."""
+
+
+class KinematicsError(KawasakiError):
+    """A target pose is out of reach or too close to a singularity."""

@@ -1,0 +1,186 @@
+"""The command channel over real loopback sockets against the emulator's AS server."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import threading
+from collections.abc import AsyncIterator, Iterator
+
+import pytest
+
+from drivers.kawasaki.command_client import Backoff, CommandClient
+from drivers.kawasaki.emulator import Emulator, EmulatorConfig, EmulatorError
+from drivers.kawasaki.faults import (
+    CommandRejectedError,
+    CommandTimeoutError,
+    LinkDownError,
+    ProtocolError,
+)
+from drivers.kawasaki.kinematics import HOME_JOINTS, Arm
+from drivers.kawasaki.protocol import ErrorCode
+
+FAST = Backoff(initial=0.01, factor=2.0, maximum=0.05)
+
+
+@pytest.fixture
+def emulator() -> Iterator[Emulator]:
+    with Emulator(EmulatorConfig(drift_ppm=0)) as emu:
+        yield emu
+
+
+@pytest.fixture
+async def client(emulator: Emulator) -> AsyncIterator[CommandClient]:
+    host, port = emulator.command_address
+    async with CommandClient(host, port, timeout=0.5, heartbeat_interval=0.1,
+                             backoff=FAST) as c:
+        yield c
+
+
+async def wait_for(predicate, timeout: float = 3.0) -> None:  # type: ignore[no-untyped-def]
+    """Poll until `predicate()` holds; fails the test (does not hang) after `timeout` s."""
+    async with asyncio.timeout(timeout):
+        while not await predicate():
+            await asyncio.sleep(0.01)
+
+
+async def test_status_of_a_fresh_controller(client: CommandClient) -> None:
+    await client.ping()
+    status = await client.status()
+    assert status.mode == "REPEAT" and status.motor_on and not status.estop
+    assert status.error_code == 0 and not status.rtc and status.program == "-"
+    assert status.problems() == []
+
+
+async def test_where_reports_the_forward_kinematics_in_mm_and_degrees(
+        client: CommandClient) -> None:
+    pose, joints = await client.where()
+    assert joints == pytest.approx(HOME_JOINTS, abs=1e-5)
+    expected = Arm().forward(HOME_JOINTS)
+    assert pose.distance_to(expected) < 1e-6
+    assert pose.orientation_error(expected) < 1e-5
+
+
+async def test_shared_variables_round_trip_and_unknown_ones_are_refused(
+        client: CommandClient) -> None:
+    await client.set("labd_trial", 42)
+    assert await client.get("labd_trial") == 42
+    with pytest.raises(CommandRejectedError) as info:
+        await client.get("nosuchvar")
+    assert info.value.code == ErrorCode.UNKNOWN_VARIABLE
+    with pytest.raises(CommandRejectedError, match="labd_hbtmo"):
+        await client.set("labd_hbtmo", -1)
+
+
+async def test_home_runs_until_the_arm_is_home(client: CommandClient, emulator: Emulator) -> None:
+    emulator.model.commanded[0] = 0.05  # the arm is 0.05 rad off home on J1
+    emulator.model.servo.position[0] = 0.05
+    await client.home()
+
+    async def done() -> bool:
+        return not (await client.status()).busy
+    await wait_for(done)
+    _, joints = await client.where()
+    assert joints == pytest.approx(HOME_JOINTS, abs=1e-3)
+
+
+async def test_estop_is_reported_and_ereset_refused_until_released(
+        client: CommandClient, emulator: Emulator) -> None:
+    emulator.press_estop()
+    status = await client.status()
+    assert status.estop and status.error_code == EmulatorError.EMERGENCY_STOP
+    assert any("emergency stop" in p for p in status.problems())
+    with pytest.raises(CommandRejectedError) as info:
+        await client.ereset()
+    assert info.value.code == ErrorCode.WRONG_STATE
+    with pytest.raises(CommandRejectedError):
+        await client.rtc_start()
+    emulator.release_estop()
+    await client.ereset()
+    assert (await client.status()).error_code == 0
+
+
+async def test_garbage_reply_is_a_protocol_error_then_the_link_recovers(
+        client: CommandClient, emulator: Emulator) -> None:
+    emulator.garble_replies(1)
+    with pytest.raises(ProtocolError, match="link was reset"):
+        await client.status()
+    assert not client.connected
+    await client.ping()  # reconnects by itself
+    assert client.reconnects == 1 and client.protocol_errors == 1
+
+
+async def test_dropped_link_reconnects_with_backoff(client: CommandClient,
+                                                    emulator: Emulator) -> None:
+    emulator.refuse_connections(command=3)  # the first 3 reconnect attempts are cut at once
+    emulator.drop_command_link()
+
+    async def answers() -> bool:
+        try:
+            await client.ping()
+        except (LinkDownError, ProtocolError):
+            return False
+        return True
+    await wait_for(answers)
+    assert client.reconnects >= 1
+
+
+async def test_unreachable_server_raises_link_down_after_the_attempts() -> None:
+    with socket.socket() as probe:  # a port with nobody listening
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    c = CommandClient("127.0.0.1", port, timeout=0.2, heartbeat_interval=0, backoff=FAST,
+                      connect_attempts=3)
+    with pytest.raises(LinkDownError, match="after 3 attempts"):
+        await c.connect()
+
+
+async def test_silent_server_times_out_and_nothing_hangs() -> None:
+    listener = socket.create_server(("127.0.0.1", 0))
+    accepted: list[socket.socket] = []
+    thread = threading.Thread(target=lambda: accepted.append(listener.accept()[0]), daemon=True)
+    thread.start()
+    c = CommandClient("127.0.0.1", listener.getsockname()[1], timeout=0.1, heartbeat_interval=0)
+    try:
+        with pytest.raises(CommandTimeoutError, match="no reply to STATUS"):
+            await c.status()
+        assert not c.connected
+    finally:
+        await c.close()
+        for s in accepted:
+            s.close()
+        listener.close()
+
+
+async def test_heartbeat_timeout_holds_the_robot(emulator: Emulator) -> None:
+    host, port = emulator.command_address
+    async with CommandClient(host, port, heartbeat_interval=0) as c:  # no heartbeat
+        await c.set("labd_hbtmo", 0.1)
+        await c.rtc_start()
+
+        async def held() -> bool:
+            return emulator.model.held
+        await wait_for(held)
+        status = await c.status()
+    assert status.held and not status.rtc and status.error_code == EmulatorError.HEARTBEAT_TIMEOUT
+
+
+async def test_heartbeat_keeps_a_healthy_link_alive(emulator: Emulator) -> None:
+    host, port = emulator.command_address
+    async with CommandClient(host, port, heartbeat_interval=0.02) as c:
+        await c.set("labd_hbtmo", 0.15)
+        await c.rtc_start()
+        served = emulator.command_server.requests_served  # type: ignore[union-attr]
+
+        async def beats() -> bool:  # several heartbeat periods pass
+            return emulator.command_server.requests_served > served + 15  # type: ignore[union-attr]
+        await wait_for(beats)
+        status = await c.status()
+        assert status.rtc and not status.held and status.error_code == 0
+        await c.rtc_stop()
+
+
+async def test_where_angles_are_radians(client: CommandClient) -> None:
+    _, joints = await client.where()
+    assert joints[2] == pytest.approx(math.radians(90), abs=1e-5)
