@@ -53,13 +53,36 @@ class ReplayConfig(BaseModel):
 
 
 class SyntheticConfig(BaseModel):
-    """The synthetic camera's imperfections: device clock, dropped frames and image noise."""
+    """The synthetic camera: where the flask sits on the sensor, what the picture suffers from
+    (noise, uneven light, droplets, a bright band, a meniscus), its drifting device clock, and
+    frames it loses on purpose."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     realtime: bool = Field(default=True,
                            description="pace frames on the monotonic clock (False: as fast as "
                                        "possible, on a simulated clock)")
+    pixel_size_m: float = Field(default=0.060 / 1920, gt=0, le=0.01, allow_inf_nan=False,
+                                description="object-plane pixel size (m/px)")
+    surface_row_px: float = Field(default=600.0, allow_inf_nan=False,
+                                  description="sensor row of the resting surface at the centre")
+    centre_column_px: float = Field(default=959.5, allow_inf_nan=False,
+                                    description="sensor column of the tank centre")
+    axis_sign: Literal[1, -1] = Field(default=1, description="+1: s grows with the image column")
+    noise: bool = Field(default=True, description="add shot and read noise")
+    electrons_per_dn: float = Field(default=40.0, gt=0, le=1e5, allow_inf_nan=False,
+                                    description="conversion gain for shot noise (e⁻/DN)")
+    read_noise_dn: float = Field(default=0.7, ge=0, le=64, allow_inf_nan=False,
+                                 description="Gaussian read noise (DN rms)")
+    light_falloff: float = Field(default=0.0, ge=0, lt=1, allow_inf_nan=False,
+                                 description="backlight loss at the far ROI corner (fraction)")
+    droplets: int = Field(default=0, ge=0, le=1000, description="droplets on the glass")
+    bright_band: bool = Field(default=False, description="a bright band under the surface")
+    meniscus: bool = Field(default=False,
+                           description="draw a meniscus (exact renderer only: much slower)")
+    exact: bool = Field(default=False,
+                        description="draw every frame with the full renderer (slow) instead "
+                                    "of the compositor")
     clock_drift_ppm: float = Field(default=40.0, ge=-1000, le=1000, allow_inf_nan=False,
                                    description="device clock rate error (parts per million)")
     clock_offset_s: float = Field(default=1234.5, ge=0, le=1e6, allow_inf_nan=False,
@@ -68,12 +91,9 @@ class SyntheticConfig(BaseModel):
                                   description="host-side uncertainty of a timestamp latch (s)")
     drop_frames: tuple[int, ...] = Field(default=(), description="frame ids never delivered")
     incomplete_frames: tuple[int, ...] = Field(default=(),
-                                               description="frame ids delivered as incomplete")
+                                               description="frame ids delivered incomplete")
     drop_probability: float = Field(default=0.0, ge=0, lt=1, allow_inf_nan=False,
                                     description="chance that any other frame is lost")
-    read_noise: float = Field(default=2.0, ge=0, le=64, allow_inf_nan=False,
-                              description="Gaussian read noise (grey levels, 1σ)")
-    shot_noise: bool = Field(default=True, description="add photon (Poisson-like) noise")
     seed: int = Field(default=0, ge=0, description="random seed for noise and random drops")
 
 
