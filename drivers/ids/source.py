@@ -81,12 +81,12 @@ class DropReport:
 
 @dataclass(frozen=True, slots=True)
 class FrameTruth:
-    """Exact ground truth beside a synthetic frame: wall height `eta_m` (m) at `host_time_ns`.
-
-    `render` is the renderer's own record of what it drew (surface line in pixels, etc.).
-    """
+    """Exact ground truth beside a synthetic frame: the wall height `eta_m` (m) the frame shows,
+    the host monotonic time `time_ns` it really shows it at, and `render`, the renderer's own record
+    of what it drew (the surface line in pixels)."""
 
     eta_m: float
+    time_ns: int
     render: Any = None
 
 

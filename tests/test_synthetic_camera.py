@@ -1,0 +1,121 @@
+"""The synthetic camera: the twin's η on the right time base, drops where they were injected."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from drivers.ids.config import CameraConfig, Roi, SyntheticConfig
+from drivers.ids.source import CameraError, Frame
+from drivers.ids.synthetic import SyntheticCamera
+
+TANK_LENGTH = 0.060
+SMALL_ROI = Roi(x=800, y=520, width=320, height=160)
+
+
+def wave(t_ns: int) -> float:
+    """A 3 Hz slosh of 2 mm, as a function of host time."""
+    return 0.002 * math.sin(2 * math.pi * 3.0 * t_ns * 1e-9)
+
+
+def camera(**synthetic: object) -> SyntheticCamera:
+    options = {"realtime": False, **synthetic}
+    config = CameraConfig(roi=SMALL_ROI, synthetic=SyntheticConfig(**options))
+    return SyntheticCamera(config, wave, tank_length_m=TANK_LENGTH)
+
+
+async def take(source: SyntheticCamera, n: int) -> list[Frame]:
+    async with source:
+        await source.start()
+        frames = [await source.next_frame() for _ in range(n)]
+        await source.stop()
+    return frames
+
+
+async def test_frames_carry_the_twin_eta_at_their_host_time() -> None:
+    frames = await take(camera(clock_drift_ppm=80.0, clock_offset_s=5000.0), 400)
+    assert [f.frame_id for f in frames] == list(range(400))
+    for frame in frames:
+        assert frame.image.shape == SMALL_ROI.shape and frame.image.dtype == np.uint8
+        assert frame.truth is not None
+        assert frame.truth.eta_m == wave(frame.truth.time_ns)
+        # The host time comes from the device clock through the latch fit: within 1 ms.
+        assert abs(frame.host_time_ns - frame.truth.time_ns) < 1_000_000
+        assert frame.drops.missing_total == 0
+    device = np.diff([f.device_time_ns for f in frames])
+    # The device clock runs 80 ppm fast against the 180 fps exposure grid.
+    assert np.mean(device) == pytest.approx(1e9 / 180 * (1 + 80e-6), rel=1e-7)
+    assert frames[0].device_time_ns == pytest.approx(5000e9, abs=1e7)
+
+
+async def test_a_drop_injected_at_frame_k_is_reported_at_frame_k() -> None:
+    injected = (5, 17, 18, 100)
+    frames = await take(camera(drop_frames=injected, incomplete_frames=(40,)), 120)
+    delivered = [f.frame_id for f in frames]
+    assert not set(injected) & set(delivered)
+    reported = [i for f in frames for i in range(f.frame_id - f.drops.missing, f.frame_id)]
+    assert reported == list(injected)
+    assert frames[-1].drops.missing_total == len(injected)
+    by_id = {f.frame_id: f for f in frames}
+    assert by_id[19].drops.missing == 2
+    assert by_id[40].incomplete and not by_id[41].incomplete
+    assert by_id[40].drops.incomplete_total == 1
+    assert np.all(by_id[40].image[SMALL_ROI.height // 2:] == 0)
+
+
+async def test_random_drops_are_accounted_for_exactly() -> None:
+    frames = await take(camera(drop_probability=0.1, seed=4), 300)
+    ids = [f.frame_id for f in frames]
+    lost = set(range(ids[-1] + 1)) - set(ids)
+    assert lost, "with p = 0.1 over 300 frames some must be lost"
+    assert frames[-1].drops.missing_total == len(lost)
+
+
+async def test_image_shows_the_truth_surface() -> None:
+    (frame,) = await take(camera(noise=False), 1)
+    assert frame.truth is not None
+    line = frame.truth.render
+    columns = np.arange(SMALL_ROI.width)
+    rows = np.arange(SMALL_ROI.height)[:, None]
+    surface = line.rows(columns)[None, :]
+    image = frame.image.astype(float)
+    assert np.all(image[rows < surface - 6] > 150)  # lit air above
+    assert np.all(image[rows > surface + 6] < 40)  # dark liquid below
+    # The truth line's slope is 2η/L in the image (rows grow downward, s with the column).
+    assert line.image_slope == pytest.approx(-2 * frame.truth.eta_m / TANK_LENGTH)
+
+
+async def test_realtime_frames_map_to_the_host_clock_within_a_millisecond() -> None:
+    frames = await take(camera(realtime=True), 20)
+    for frame in frames:
+        assert frame.truth is not None
+        assert abs(frame.host_time_ns - frame.truth.time_ns) < 1_000_000
+        assert frame.received_ns >= frame.truth.time_ns
+
+
+async def test_configure_is_validated_and_refused_while_running() -> None:
+    source = camera()
+    async with source:
+        with pytest.raises(ValueError, match="exposure_s"):
+            await source.configure(exposure_s=0.01)  # longer than 1/180 s
+        with pytest.raises(ValueError, match="width"):
+            await source.configure(roi={"x": 0, "y": 0, "width": 0, "height": 10})
+        assert source.settings is not None and source.settings.roi == SMALL_ROI
+        applied = await source.configure(roi=Roi(x=0, y=500, width=200, height=100))
+        assert applied.roi.shape == (100, 200)
+        await source.start()
+        with pytest.raises(CameraError, match="stop the camera"):
+            await source.configure(frame_rate=100.0)
+        frame = await source.next_frame()
+        assert frame.image.shape == (100, 200)
+        await source.stop()
+
+
+def test_synthetic_config_names_bad_fields() -> None:
+    with pytest.raises(ValidationError, match="drop_probability"):
+        SyntheticConfig(drop_probability=1.5)
+    with pytest.raises(ValidationError, match="axis_sign"):
+        SyntheticConfig(axis_sign=2)
