@@ -217,16 +217,32 @@ def check_limits(recipe: Recipe, limits: Limits) -> None:
     _check_bound("v", v, limits.v_max, "v_max", "m/s")
     _check_bound("s", s, limits.workspace_length, "workspace_length", "m")
 
-    # a is linear between samples; then ∫a is exact by the trapezoid rule and ∫v by the trapezoid
-    # rule plus its cubic correction, so a generator's exact profile passes at rounding level.
     dt = recipe.dt
     v_from_a = np.concatenate([[0.0], np.cumsum(0.5 * dt * (a[1:] + a[:-1]))])
     _check_bound("v", v - v_from_a, limits.velocity_tolerance, "velocity_tolerance", "m/s",
                  what="differs from the integral of a by more than")
-    steps = 0.5 * dt * (v[1:] + v[:-1]) + dt**2 / 12 * (a[:-1] - a[1:])
-    s_from_v = np.concatenate([[0.0], np.cumsum(steps)])
+    s_from_v = np.concatenate([[0.0], np.cumsum(_position_steps(v, a, dt))])
     _check_bound("s", s - s_from_v, limits.position_tolerance, "position_tolerance", "m",
                  what="differs from the integral of v by more than")
+
+
+def integrate(a: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Position s (m) and velocity v (m/s) from rest for accelerations `a` (m/s²) every `dt` s.
+
+    The acceleration is linear between samples (first-order hold, as the model simulates it and
+    the controller interpolates it). Then ∫a is exact by the trapezoid rule and ∫v by the
+    trapezoid rule plus its cubic correction: the same rules `check_limits` applies, so a profile
+    built from its acceleration is consistent to rounding.
+    """
+    acc = np.asarray(a, dtype=np.float64)
+    v = np.concatenate([[0.0], np.cumsum(0.5 * dt * (acc[1:] + acc[:-1]))])
+    s = np.concatenate([[0.0], np.cumsum(_position_steps(v, acc, dt))])
+    return s, v
+
+
+def _position_steps(v: FloatArray, a: FloatArray, dt: float) -> FloatArray:
+    # ∫ over one sample of v(t) whose derivative a is linear: trapezoid plus the cubic term.
+    return 0.5 * dt * (v[1:] + v[:-1]) + dt**2 / 12 * (a[:-1] - a[1:])
 
 
 def _check_bound(field: str, values: FloatArray, bound: float, name: str, unit: str, *,
