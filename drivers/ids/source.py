@@ -187,7 +187,12 @@ class FrameSource(ABC):
             config = CameraConfig.model_validate(merged)
         except ValidationError as exc:
             raise ValueError(f"camera configuration refused: {exc}") from None
-        self.settings = await asyncio.to_thread(self._apply, config)
+        try:
+            self.settings = await asyncio.to_thread(self._apply, config)
+        except BaseException:
+            if self.settings is not None:  # put back what ran before the refused change
+                await asyncio.to_thread(self._apply, self.config)
+            raise
         self.config = config
         return self.settings
 
@@ -218,6 +223,7 @@ class FrameSource(ABC):
         self._stopping.set()
         if self._channel is not None:
             self._channel.close()
+        self._interrupt()
         await asyncio.to_thread(thread.join)
         await asyncio.to_thread(self._end)
 
@@ -294,6 +300,9 @@ class FrameSource(ABC):
     @abstractmethod
     def _produce(self, emit: Emit, stopping: threading.Event) -> None:
         """Produce frames with `emit` until `stopping` is set or the source is exhausted."""
+
+    def _interrupt(self) -> None:  # noqa: B027 - optional hook
+        """Wake a producer blocked in a driver call (it then sees `stopping`)."""
 
     def _end(self) -> None:  # noqa: B027 - optional hook
         """Undo `_begin` after the producer thread has returned."""
