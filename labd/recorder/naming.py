@@ -31,8 +31,9 @@ def safe_name(text: str, what: str) -> str:
 
 def utc_stamp(wall_ns: int) -> str:
     """Sortable UTC time with milliseconds, e.g. `20261213T035351.123Z`."""
-    moment = datetime.fromtimestamp(wall_ns / 1e9, tz=UTC)
-    return moment.strftime("%Y%m%dT%H%M%S.") + f"{moment.microsecond // 1000:03d}Z"
+    seconds, remainder_ns = divmod(wall_ns, 10**9)  # integers: no float rounding of the ms
+    moment = datetime.fromtimestamp(seconds, tz=UTC)
+    return moment.strftime("%Y%m%dT%H%M%S.") + f"{remainder_ns // 10**6:03d}Z"
 
 
 def trial_stem(wall_ns: int, seq: int, recipe_name: str) -> str:
