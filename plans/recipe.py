@@ -26,6 +26,7 @@ from pydantic import (
     Field,
     JsonValue,
     ValidationInfo,
+    field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -50,7 +51,8 @@ class Limits(BaseModel):
                                     description="largest |s| from the start pose (m)")
     max_duration: float = Field(default=60.0, gt=0, allow_inf_nan=False,
                                 description="longest motion (s)")
-    max_samples: int = Field(default=15_001, ge=2, description="most samples in one recipe")
+    max_samples: int = Field(default=15_001, ge=2, le=250_000,
+                             description="most samples in one recipe")
     velocity_tolerance: float = Field(default=1e-3, gt=0, allow_inf_nan=False,
                                       description="allowed |v − ∫a| (m/s)")
     position_tolerance: float = Field(default=1e-4, gt=0, allow_inf_nan=False,
@@ -62,12 +64,22 @@ class Limits(BaseModel):
 DEFAULT_LIMITS = Limits()
 
 
-def _to_list(value: Any) -> Any:
-    return value.tolist() if isinstance(value, np.ndarray) else value
+MAX_SAMPLES_PARSED = 250_000
+"""Longest array a recipe may hold at all (1000 s at 4 ms), bounding what parsing accepts
+before the limits are checked; `Limits.max_samples` cannot exceed it."""
+
+
+def _to_tuple(value: Any) -> Any:
+    # Strict validation takes tuples from Python; arrays and lists from generators become one.
+    if isinstance(value, np.ndarray):
+        return tuple(value.tolist())
+    return tuple(value) if isinstance(value, list) else value
 
 
 Samples = Annotated[
-    tuple[Annotated[float, Field(allow_inf_nan=False)], ...], BeforeValidator(_to_list)
+    tuple[Annotated[float, Field(allow_inf_nan=False)], ...],
+    BeforeValidator(_to_tuple),
+    Field(max_length=MAX_SAMPLES_PARSED),
 ]
 
 
@@ -86,7 +98,8 @@ class Recipe(BaseModel):
     `Recipe.model_validate(data, context={"limits": limits})`.
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+    # Strict: a number written as a string, or a boolean, is malformed, not coerced.
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
 
     schema_id: Literal["labd.recipe/1"] = Field(default=SCHEMA_ID, alias="schema")
     name: str = Field(min_length=1, max_length=120, pattern=r"^[^\x00-\x1f\x7f]+$")
@@ -97,6 +110,12 @@ class Recipe(BaseModel):
     settle_s: float = Field(default=1.0, ge=0, le=60, allow_inf_nan=False,
                             description="recording time after the motion ends (s)")
     meta: dict[str, JsonValue] = Field(default_factory=dict, description="provenance")
+
+    @field_validator("meta")
+    @classmethod
+    def _finite_meta(cls, meta: dict[str, JsonValue]) -> dict[str, JsonValue]:
+        _check_json_finite(meta, "meta")
+        return meta
 
     @model_validator(mode="after")
     def _check(self, info: ValidationInfo) -> Recipe:
@@ -168,8 +187,20 @@ class Recipe(BaseModel):
         """The same motion reversed in direction (s, v, a negated), for alternating campaigns."""
         s, v, a = self.arrays
         meta = {**self.meta, "mirrored": not bool(self.meta.get("mirrored", False))}
-        return self.model_copy(update={"s": tuple(-s), "v": tuple(-v), "a": tuple(-a),
-                                       "meta": meta})
+        return self.model_copy(update={"s": tuple((-s).tolist()), "v": tuple((-v).tolist()),
+                                       "a": tuple((-a).tolist()), "meta": meta})
+
+
+def _check_json_finite(value: JsonValue, path: str) -> None:
+    """Reject NaN and ±inf anywhere in free-form JSON: JSON has no such numbers."""
+    if isinstance(value, float) and not np.isfinite(value):
+        raise ValueError(f"{path} = {value} is not a finite number")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _check_json_finite(item, f"{path}.{key}")
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_json_finite(item, f"{path}[{i}]")
 
 
 def json_schema() -> dict[str, Any]:
@@ -219,11 +250,10 @@ def check_limits(recipe: Recipe, limits: Limits) -> None:
 
     dt = recipe.dt
     v_from_a = np.concatenate([[0.0], np.cumsum(0.5 * dt * (a[1:] + a[:-1]))])
-    _check_bound("v", v - v_from_a, limits.velocity_tolerance, "velocity_tolerance", "m/s",
-                 what="differs from the integral of a by more than")
+    _check_consistent("v", v, v_from_a, "a", limits.velocity_tolerance, "velocity_tolerance",
+                      "m/s")
     s_from_v = np.concatenate([[0.0], np.cumsum(_position_steps(v, a, dt))])
-    _check_bound("s", s - s_from_v, limits.position_tolerance, "position_tolerance", "m",
-                 what="differs from the integral of v by more than")
+    _check_consistent("s", s, s_from_v, "v", limits.position_tolerance, "position_tolerance", "m")
 
 
 def integrate(a: ArrayLike, dt: float) -> tuple[FloatArray, FloatArray]:
@@ -246,9 +276,25 @@ def _position_steps(v: FloatArray, a: FloatArray, dt: float) -> FloatArray:
 
 
 def _check_bound(field: str, values: FloatArray, bound: float, name: str, unit: str, *,
-                 index_offset: int = 0, what: str = "exceeds") -> None:
-    over = np.flatnonzero(np.abs(values) > bound * (1 + 1e-9))
+                 index_offset: int = 0) -> None:
+    # Written as "not within" so that a NaN from an overflow counts as a violation too.
+    over = np.flatnonzero(~(np.abs(values) <= bound * (1 + 1e-9)))
     if over.size:
         i = int(over[0])
         raise _violation(field, i + index_offset, float(values[i]), f"{name} = {bound:g} {unit}",
-                         f"{what} the limit" if what == "exceeds" else what)
+                         "exceeds the limit")
+
+
+def _check_consistent(field: str, values: FloatArray, integral: FloatArray, source: str,
+                      tolerance: float, name: str, unit: str) -> None:
+    with np.errstate(invalid="ignore", over="ignore"):
+        off = np.flatnonzero(~(np.abs(values - integral) <= tolerance * (1 + 1e-9)))
+    if off.size:
+        i = int(off[0])
+        raise PydanticCustomError(
+            "recipe_limit",
+            "{field}[{index}] = {value} differs from the integral of {source}, {integral}, by "
+            "more than {name} = {tolerance} {unit}",
+            {"field": field, "index": i, "value": f"{values[i]:.6g}", "source": source,
+             "integral": f"{integral[i]:.6g}", "name": name, "tolerance": f"{tolerance:g}",
+             "unit": unit})
