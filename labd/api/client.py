@@ -1,0 +1,174 @@
+"""A small client for the labd API: JSON-RPC calls over DEALER, and an event subscriber.
+
+DEALER rather than REQ, so a timed-out call leaves the socket usable: a late reply to it is
+recognised by its id and dropped.
+
+    with Client() as labd:
+        labd.add(recipe=Recipe.load("trap.json"))
+        print(labd.call("status"))
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import zmq
+import zmq.asyncio
+from pydantic import JsonValue
+
+from labd.api.protocol import dumps
+from labd.api.sockets import DEFAULT_ENDPOINT, DEFAULT_EVENTS_ENDPOINT
+from plans.campaign import Campaign, CampaignPolicy
+from plans.recipe import Recipe
+
+
+class RemoteError(Exception):
+    """The daemon answered with a JSON-RPC error."""
+
+    def __init__(self, code: int, message: str, data: JsonValue = None) -> None:
+        super().__init__(f"{message} (code {code})")
+        self.code = code
+        self.message = message
+        self.data = data
+
+
+def add_params(*, recipe: Recipe | None = None, recipes: Iterable[Recipe] | None = None,
+               campaign: Campaign | None = None, name: str | None = None,
+               policy: CampaignPolicy | None = None) -> dict[str, Any]:
+    """`queue.add` params from models (exactly one of recipe, recipes, campaign)."""
+    params: dict[str, Any] = {}
+    if recipe is not None:
+        params["recipe"] = recipe.model_dump(mode="json", by_alias=True)
+    if recipes is not None:
+        params["recipes"] = [r.model_dump(mode="json", by_alias=True) for r in recipes]
+    if campaign is not None:
+        params["campaign"] = campaign.model_dump(mode="json", by_alias=True)
+    if name is not None:
+        params["name"] = name
+    if policy is not None:
+        params["policy"] = policy.model_dump(mode="json")
+    return params
+
+
+class _Calls:
+    def __init__(self) -> None:
+        self._ids = itertools.count(1)
+
+    def request(self, method: str, params: dict[str, Any] | None) -> tuple[int, list[bytes]]:
+        request_id = next(self._ids)
+        message = {"jsonrpc": "2.0", "id": request_id, "method": method, "params": params or {}}
+        return request_id, [b"", dumps(message)]
+
+    @staticmethod
+    def result(request_id: int, frames: list[bytes]) -> tuple[bool, Any]:
+        """(True, result) for the reply to `request_id`, (False, None) for a stale reply."""
+        reply = json.loads(frames[-1])
+        if reply.get("id") != request_id:
+            return False, None
+        if "error" in reply:
+            error = reply["error"]
+            raise RemoteError(error["code"], error["message"], error.get("data"))
+        return True, reply["result"]
+
+
+class Client:
+    """Blocking client; `timeout_s` bounds each call (TimeoutError after it)."""
+
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
+                 context: zmq.Context | None = None) -> None:
+        self._socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.connect(endpoint)
+        self._timeout_ms = round(timeout_s * 1000)
+        self._calls = _Calls()
+
+    def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
+        """Call `method`; returns its result or raises `RemoteError`."""
+        request_id, frames = self._calls.request(method, params)
+        self._socket.send_multipart(frames)
+        while True:
+            if not self._socket.poll(self._timeout_ms):
+                raise TimeoutError(f"no reply to {method} within {self._timeout_ms} ms")
+            done, result = self._calls.result(request_id, self._socket.recv_multipart())
+            if done:
+                return result
+
+    def add(self, **kwargs: Any) -> Any:
+        """`queue.add` with models; see `add_params`. Returns {campaign_id, item_ids}."""
+        return self.call("queue.add", add_params(**kwargs))
+
+    def close(self) -> None:
+        self._socket.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+class AsyncClient:
+    """The same on `zmq.asyncio`, for use inside an event loop."""
+
+    def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
+                 context: zmq.asyncio.Context | None = None) -> None:
+        self._socket = (context or zmq.asyncio.Context.instance()).socket(zmq.DEALER)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.connect(endpoint)
+        self._timeout_ms = round(timeout_s * 1000)
+        self._calls = _Calls()
+
+    async def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
+        request_id, frames = self._calls.request(method, params)
+        await self._socket.send_multipart(frames)
+        while True:
+            if not await self._socket.poll(self._timeout_ms):
+                raise TimeoutError(f"no reply to {method} within {self._timeout_ms} ms")
+            done, result = self._calls.result(request_id, await self._socket.recv_multipart())
+            if done:
+                return result
+
+    def close(self) -> None:
+        self._socket.close()
+
+
+@dataclass(frozen=True)
+class Event:
+    topic: str
+    body: dict[str, Any]
+
+
+class Subscriber:
+    """Receives events whose topic starts with one of `topics` ("" = everything).
+
+    PUB/SUB drops what is sent before the subscription reaches the daemon (a few ms after
+    connecting), so a subscriber sees events from shortly after it starts."""
+
+    def __init__(self, endpoint: str = DEFAULT_EVENTS_ENDPOINT, topics: Iterable[str] = ("",), *,
+                 context: zmq.Context | None = None) -> None:
+        self._socket = (context or zmq.Context.instance()).socket(zmq.SUB)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        for topic in topics:
+            self._socket.setsockopt(zmq.SUBSCRIBE, topic.encode())
+        self._socket.connect(endpoint)
+
+    def receive(self, timeout_s: float | None = None) -> Event | None:
+        """The next event, or None after `timeout_s` (None waits for ever)."""
+        timeout = None if timeout_s is None else round(timeout_s * 1000)
+        if not self._socket.poll(timeout):
+            return None
+        topic, body = self._socket.recv_multipart()
+        return Event(topic=topic.decode(), body=json.loads(body))
+
+    def close(self) -> None:
+        self._socket.close()
+
+    def __enter__(self) -> Subscriber:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()

@@ -1,0 +1,194 @@
+"""The API methods: queue and history against the journal, running through `RunControl`.
+
+Each method first validates its params (a bad request fails there, before anything is touched),
+then makes one journal call or one run-control call. Journal and run-control refusals become the
+application error codes, so a client can tell "no such item" from "not now".
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import numpy as np
+from pydantic import JsonValue, ValidationError
+
+from labd.api.events import EventPublisher, Topic
+from labd.api.params import (
+    HistoryListParams,
+    NoParams,
+    Params,
+    PlanPreviewParams,
+    QueueAddParams,
+    QueueClearParams,
+    QueueGetParams,
+    QueueListParams,
+    QueueMoveParams,
+    QueueRemoveParams,
+    RecipeValidateParams,
+    RunPauseParams,
+    validate_params,
+)
+from labd.api.preview import preview
+from labd.api.protocol import ErrorCode, RpcError, error_list
+from labd.control import RunControl, RunStateError
+from labd.journal import (
+    AddResult,
+    AsyncJournal,
+    ConflictError,
+    InvalidInputError,
+    Journal,
+    NotFoundError,
+)
+from labd.journal.store import ADHOC_CAMPAIGN
+from plans.models import MSDModel
+from plans.recipe import Limits, Recipe
+
+Method = Callable[[Any], Awaitable[JsonValue]]
+
+
+class Handlers:
+    """The method table. Wire it with the daemon's journal, scheduler, model and limits;
+    `events` (optional) announces queue changes on the `queue` topic."""
+
+    def __init__(self, journal: AsyncJournal, control: RunControl, *, model: MSDModel,
+                 limits: Limits, events: EventPublisher | None = None) -> None:
+        self._journal = journal
+        self._control = control
+        self._model = model
+        self._limits = limits
+        self._events = events
+        self._methods: dict[str, tuple[type[Params], Method]] = {
+            "status": (NoParams, self.status),
+            "queue.add": (QueueAddParams, self.queue_add),
+            "queue.list": (QueueListParams, self.queue_list),
+            "queue.get": (QueueGetParams, self.queue_get),
+            "queue.remove": (QueueRemoveParams, self.queue_remove),
+            "queue.move": (QueueMoveParams, self.queue_move),
+            "queue.clear": (QueueClearParams, self.queue_clear),
+            "queue.start": (NoParams, self.queue_start),
+            "queue.stop": (NoParams, self.queue_stop),
+            "run.pause": (RunPauseParams, self.run_pause),
+            "run.resume": (NoParams, self.run_resume),
+            "run.abort": (NoParams, self.run_abort),
+            "history.list": (HistoryListParams, self.history_list),
+            "recipe.validate": (RecipeValidateParams, self.recipe_validate),
+            "plan.preview": (PlanPreviewParams, self.plan_preview),
+        }
+
+    @property
+    def methods(self) -> list[str]:
+        return sorted(self._methods)
+
+    async def call(self, method: str, params: dict[str, Any]) -> JsonValue:
+        """Run `method` with `params`; raises `RpcError` for anything the client got wrong."""
+        entry = self._methods.get(method)
+        if entry is None:
+            raise RpcError(ErrorCode.METHOD_NOT_FOUND, f"method {method[:100]!r} not found",
+                           {"methods": list(self.methods)})
+        model, handler = entry
+        args = validate_params(model, params, self._limits)
+        try:
+            return await handler(args)
+        except NotFoundError as exc:
+            raise RpcError(ErrorCode.NOT_FOUND, str(exc)) from None
+        except (ConflictError, RunStateError) as exc:
+            raise RpcError(ErrorCode.CONFLICT, str(exc)) from None
+        except InvalidInputError as exc:
+            raise RpcError(ErrorCode.INVALID_PARAMS, str(exc)) from None
+
+    def _announce(self, change: str, **body: JsonValue) -> None:
+        if self._events is not None:
+            self._events.publish(Topic.QUEUE, {"change": change, **body})
+
+    # -- status and running ---------------------------------------------------------------------
+
+    async def status(self, _: NoParams) -> JsonValue:
+        counts = await self._journal.run(Journal.counts)
+        campaigns = await self._journal.run(Journal.campaigns, ["queued", "running", "paused"])
+        return {"run": await self._control.status(), "queue": counts,
+                "campaigns": [c.model_dump(mode="json") for c in campaigns]}
+
+    async def queue_start(self, _: NoParams) -> JsonValue:
+        await self._control.start()
+        return await self._control.status()
+
+    async def queue_stop(self, _: NoParams) -> JsonValue:
+        await self._control.stop_after_current()
+        return await self._control.status()
+
+    async def run_pause(self, params: RunPauseParams) -> JsonValue:
+        await self._control.pause(params.immediate)
+        return await self._control.status()
+
+    async def run_resume(self, _: NoParams) -> JsonValue:
+        await self._control.resume()
+        return await self._control.status()
+
+    async def run_abort(self, _: NoParams) -> JsonValue:
+        await self._control.abort()
+        return await self._control.status()
+
+    # -- queue ----------------------------------------------------------------------------------
+
+    async def queue_add(self, params: QueueAddParams) -> JsonValue:
+        added: AddResult
+        if params.campaign is not None:
+            added = await self._journal.run(Journal.add_campaign, params.campaign)
+        else:
+            added = await self._journal.run(Journal.add_recipes, params.recipe_list(),
+                                            name=params.name or ADHOC_CAMPAIGN,
+                                            policy=params.policy)
+        self._announce("added", campaign_id=added.campaign_id, item_ids=list(added.item_ids))
+        return added.model_dump(mode="json")
+
+    async def queue_list(self, params: QueueListParams) -> JsonValue:
+        items = await self._journal.run(Journal.items, params.states,
+                                        campaign_id=params.campaign_id, limit=params.limit,
+                                        offset=params.offset)
+        return {"items": [item.model_dump(mode="json") for item in items]}
+
+    async def queue_get(self, params: QueueGetParams) -> JsonValue:
+        detail = await self._journal.run(Journal.item, params.id,
+                                         include_recipe=params.include_recipe)
+        return detail.model_dump(mode="json")
+
+    async def queue_remove(self, params: QueueRemoveParams) -> JsonValue:
+        item = await self._journal.run(Journal.remove, params.id)
+        self._announce("removed", item_ids=[item.id])
+        return item.model_dump(mode="json")
+
+    async def queue_move(self, params: QueueMoveParams) -> JsonValue:
+        item = await self._journal.run(Journal.move, params.id, params.position)
+        self._announce("moved", item_ids=[item.id], position=item.position)
+        return item.model_dump(mode="json")
+
+    async def queue_clear(self, params: QueueClearParams) -> JsonValue:
+        removed = await self._journal.run(Journal.clear, params.campaign_id)
+        self._announce("cleared", campaign_id=params.campaign_id, removed=removed)
+        return {"removed": removed}
+
+    async def history_list(self, params: HistoryListParams) -> JsonValue:
+        page = await self._journal.run(Journal.history, limit=params.limit,
+                                       before_id=params.before_id,
+                                       campaign_id=params.campaign_id, item_id=params.item_id)
+        return page.model_dump(mode="json")
+
+    # -- planning -------------------------------------------------------------------------------
+
+    async def recipe_validate(self, params: RecipeValidateParams) -> JsonValue:
+        try:
+            recipe = Recipe.model_validate(params.recipe, context={"limits": self._limits})
+        except ValidationError as exc:
+            return {"valid": False, "errors": error_list(exc, prefix=("recipe",))}
+        s, v, a = recipe.arrays
+        return {"valid": True, "name": recipe.name, "n_samples": recipe.n_samples,
+                "duration_s": recipe.duration, "distance_m": recipe.distance,
+                "v_peak_m_s": float(np.abs(v).max()), "a_peak_m_s2": float(np.abs(a).max()),
+                "s_range_m": [float(s.min()), float(s.max())]}
+
+    async def plan_preview(self, params: PlanPreviewParams) -> JsonValue:
+        # A long tail is a few hundred thousand samples: keep that off the event loop.
+        return await asyncio.to_thread(preview, self._model, params.recipe,
+                                       points=params.points, tail_s=params.tail_s)

@@ -1,0 +1,93 @@
+"""Where the API listens, and the one place its sockets are made.
+
+A non-loopback endpoint is refused here: the API can queue motion on a robot, so anything
+reachable from the network must authenticate its clients (CURVE with an allow-list of public
+keys). That belongs in `open_sockets` too, once it exists; until then only loopback, `ipc://`
+and `inproc://` binds are allowed.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+
+import zmq
+import zmq.asyncio
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
+DEFAULT_EVENTS_ENDPOINT = "tcp://127.0.0.1:5556"
+MiB = 1024 * 1024
+
+
+class InsecureBindError(ValueError):
+    """A bind that would expose the API beyond this machine without authentication."""
+
+
+class ApiConfig(BaseModel):
+    """`endpoint`: the JSON-RPC ROUTER; `events_endpoint`: the PUB; `max_request_bytes`: the
+    largest request frame answered (bigger ones get -32003; over 4× it the peer is dropped)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    endpoint: str = DEFAULT_ENDPOINT
+    events_endpoint: str = DEFAULT_EVENTS_ENDPOINT
+    max_request_bytes: int = Field(default=8 * MiB, ge=4096, le=512 * MiB)
+
+    @field_validator("endpoint", "events_endpoint")
+    @classmethod
+    def _zmq_endpoint(cls, value: str) -> str:
+        if not value.startswith(("tcp://", "ipc://", "inproc://")):
+            raise ValueError(f"{value!r} must start with tcp://, ipc:// or inproc://")
+        return value
+
+    @property
+    def hard_limit_bytes(self) -> int:
+        """Frames larger than this make ZeroMQ drop the peer before the daemon reads them."""
+        return 4 * self.max_request_bytes
+
+
+def is_local(endpoint: str) -> bool:
+    """True for `ipc://`, `inproc://` and TCP on a loopback address (127.0.0.0/8, ::1)."""
+    transport, _, address = endpoint.partition("://")
+    if transport in ("ipc", "inproc"):
+        return True
+    host = address.rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # "*", an interface name or a host name: it could be anything
+
+
+def require_local(endpoint: str) -> None:
+    if not is_local(endpoint):
+        raise InsecureBindError(
+            f"refusing to bind {endpoint}: a non-loopback endpoint needs CURVE authentication "
+            "with an allow-list of client keys, which is not configured; bind tcp://127.0.0.1 "
+            "(and tunnel over SSH) instead")
+
+
+def open_sockets(context: zmq.asyncio.Context,
+                 config: ApiConfig) -> tuple[zmq.asyncio.Socket, zmq.asyncio.Socket]:
+    """Bind the ROUTER (requests) and PUB (events) sockets; returns (router, pub)."""
+    for endpoint in (config.endpoint, config.events_endpoint):
+        require_local(endpoint)
+    router = context.socket(zmq.ROUTER)
+    pub = context.socket(zmq.PUB)
+    try:
+        for socket in (router, pub):
+            socket.setsockopt(zmq.LINGER, 0)
+        router.setsockopt(zmq.MAXMSGSIZE, config.hard_limit_bytes)
+        router.bind(config.endpoint)
+        pub.bind(config.events_endpoint)
+    except BaseException:
+        router.close()
+        pub.close()
+        raise
+    return router, pub
+
+
+def bound_endpoint(socket: zmq.Socket) -> str:
+    """The endpoint actually bound (resolves a `tcp://127.0.0.1:*` wildcard port)."""
+    return socket.getsockopt_string(zmq.LAST_ENDPOINT)
