@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -27,13 +29,20 @@ SPECS = {
 
 
 @pytest.mark.parametrize("name", SPECS)
-@pytest.mark.parametrize("eta", [0.0, 0.0004, -0.0009])
-def test_mean_matches_the_renderer(name: str, eta: float) -> None:
-    spec = SPECS[name]
+@pytest.mark.parametrize(("eta", "tolerance_dn"), [
+    (0.0, 1.0), (0.0004, 1.0), (-0.0009, 1.0),
+    (0.012, 4.0),  # the line leaves the ROI at both ends; its steep edge is a little wider
+])
+def test_noise_free_frames_match_the_renderer(name: str, eta: float, tolerance_dn: float) -> None:
+    spec = dataclasses.replace(SPECS[name], noise=None)
     compositor = SurfaceCompositor(spec, bank_size=1)
-    reference, _ = render_mean(spec, eta)
+    image, truth = compositor.frame(eta, np.random.default_rng(0))
+    reference, expected_truth = render_mean(spec, eta)
+    assert truth == expected_truth
     # The only differences: the tilt's edge widening and 1/64 px rounding of the edge position.
-    assert np.max(np.abs(compositor.mean(eta) - reference)) < 1.0
+    difference = np.abs(image - reference)
+    assert np.max(difference) <= tolerance_dn + 0.5
+    assert np.mean(difference) < 0.35  # rounding to whole DN alone costs 0.25 on average
 
 
 @pytest.mark.parametrize("name", SPECS)

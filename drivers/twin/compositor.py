@@ -56,15 +56,21 @@ class SurfaceCompositor:
         self._liquid_level = spec.dark_dn / spec.bright_dn if spec.bright_dn > 0 else 0.0
         self._profile, self._band_start = self._tabulate_profile()
         self._band_rows = self._profile.shape[1]
+        # Band weights as (band row, phase), with one extra all-zero phase for the wall columns.
+        self._weights = np.zeros((self._band_rows, phases + 1), dtype=np.float32)
+        self._weights[:, :phases] = self._profile.T
         left, right = spec.wall_columns
         columns = np.arange(width)
         self._inside = (columns >= left) & (columns <= right)
         self._columns = columns.astype(np.float64)
-        self._rows = np.arange(height, dtype=np.int32)[:, None]
+        # The banks carry `pad` spare rows above and below, so that the surface band can always
+        # be written whole, even where it leaves the ROI, without masking indices.
+        self._pad = self._band_rows + 1
+        self._image_rows = np.arange(self._pad, self._pad + height, dtype=np.int16)[:, None]
         rng = np.random.default_rng(seed)
         self._air_bank, self._liquid_bank = self._noisy_banks(rng, bank_size)
-        self._band_offsets = np.arange(self._band_rows, dtype=np.int64)[:, None]
-        self._flat_columns = np.arange(width, dtype=np.int64)[None, :]
+        self._band_flat = (np.arange(self._band_rows, dtype=np.int64)[:, None] * width
+                           + np.arange(width, dtype=np.int64)[None, :])
 
     def _tabulate_profile(self) -> tuple[FloatArray, int]:
         """w[phase, k]: the air fraction at row floor(e) + band_start + k for an edge at
@@ -99,67 +105,40 @@ class SurfaceCompositor:
 
     def _noisy_banks(self, rng: np.random.Generator,
                      size: int) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
-        """Frames of the lit empty flask (air) and of the flask full of liquid, with noise."""
+        """Frames of the lit empty flask (air) and of the flask full of liquid, with noise, each
+        padded with `pad` rows (copies of the edge rows) above and below."""
         spec = self.spec
         lit = dataclasses.replace(spec, dark_dn=spec.bright_dn, bright_band=None)
-        dark = dataclasses.replace(lit, bright_dn=spec.dark_dn, dark_dn=spec.dark_dn,
-                                   droplets=spec.droplets)
+        dark = dataclasses.replace(lit, bright_dn=spec.dark_dn, dark_dn=spec.dark_dn)
         air = np.stack([render_frame(lit, 0.0, rng)[0] for _ in range(size)])
         liquid = np.stack([render_frame(dark, 0.0, rng)[0] for _ in range(size)])
         air[:, :, ~self._inside] = liquid[:, :, ~self._inside]  # the walls never light up
-        return air, liquid
+        widths = ((0, 0), (self._pad, self._pad), (0, 0))
+        return np.pad(air, widths, mode="edge"), np.pad(liquid, widths, mode="edge")
 
     def frame(self, eta_m: float,
               rng: np.random.Generator) -> tuple[NDArray[np.uint8], GroundTruth]:
         """One Mono8 frame for wave height `eta_m` (m) and the renderer's exact ground truth."""
         truth = ground_truth(self.spec, eta_m)
-        height = self.spec.height_px
+        height, pad = self.spec.height_px, self._pad
         air = self._air_bank[rng.integers(len(self._air_bank))]
         liquid = self._liquid_bank[rng.integers(len(self._liquid_bank))]
         edge = truth.rows(self._columns)
         base = np.floor(edge)
         phase = np.rint((edge - base) * self.phases).astype(np.int64)
         carry = phase == self.phases
-        base = base.astype(np.int64) + carry
+        # First band row of each column, in padded rows; off-image bands park in the padding.
+        top = np.clip(base.astype(np.int64) + carry + self._band_start + pad,
+                      0, height + 2 * pad - self._band_rows)
         phase[carry] = 0
-        top = np.clip(base + self._band_start, -1, height)
-        top[~self._inside] = -1  # walls: liquid everywhere
+        phase[~self._inside] = self.phases  # walls: weight 0, liquid everywhere
         out = liquid.copy()
-        above = (self._rows < top[None, :].astype(np.int32)).view(np.uint8)
-        cv2.copyTo(air, above, out)
-        self._blend_band(out, air, liquid, top, phase)
-        return out, truth
-
-    def _blend_band(self, out: NDArray[np.uint8], air: NDArray[np.uint8],
-                    liquid: NDArray[np.uint8], top: NDArray[np.int64],
-                    phase: NDArray[np.int64]) -> None:
-        height, width = out.shape
-        rows = top[None, :] + self._band_offsets
-        valid = (rows >= 0) & (rows < height) & self._inside[None, :]
-        flat = (np.clip(rows, 0, height - 1) * width + self._flat_columns)[valid]
-        weights = self._profile[phase][:, :].T[valid]
+        image_top = np.where(self._inside, top, 0).astype(np.int16)
+        above = (self._image_rows < image_top[None, :]).view(np.uint8)
+        cv2.copyTo(air[pad:pad + height], above, out[pad:pad + height])
+        flat = self._band_flat + (top * self.spec.width_px)[None, :]
         a = air.ravel()[flat].astype(np.float32)
         b = liquid.ravel()[flat].astype(np.float32)
-        out.ravel()[flat] = np.clip(b + (a - b) * weights + 0.5, 0, 255).astype(np.uint8)
-
-    def mean(self, eta_m: float) -> FloatArray:
-        """The noise-free composite (DN, float) for `eta_m`, to compare with `render_mean`."""
-        truth = ground_truth(self.spec, eta_m)
-        lit = dataclasses.replace(self.spec, dark_dn=self.spec.bright_dn, bright_band=None,
-                                  noise=None)
-        g = render_mean(lit, 0.0)[0]
-        liquid = g * self._liquid_level
-        edge = truth.rows(self._columns)
-        base = np.floor(edge)
-        phase = np.rint((edge - base) * self.phases).astype(np.int64)
-        carry = phase == self.phases
-        base = base.astype(np.int64) + carry
-        phase[carry] = 0
-        rel = np.arange(self.spec.height_px)[:, None] - (base + self._band_start)[None, :]
-        inside_band = (rel >= 0) & (rel < self._band_rows)
-        w = np.where(rel < 0, 1.0, 0.0)
-        table = self._profile[phase].T  # (band rows, width)
-        w[inside_band] = table[np.clip(rel, 0, self._band_rows - 1), np.arange(rel.shape[1])][
-            inside_band]
-        w[:, ~self._inside] = 0.0
-        return liquid + (g - liquid) * w
+        blended = b + (a - b) * self._weights[:, phase] + 0.5
+        out.ravel()[flat] = blended.astype(np.uint8)
+        return out[pad:pad + height], truth
