@@ -407,7 +407,12 @@ def time_scaled(base: Recipe | BaseFactory, shaper: Shaper, *, duration: float |
         raise ValueError(f"the shaper's delay {offsets[-1] * dt:.3f} s leaves no time in a "
                          f"{target:.3f} s motion")
     loose = relaxed(limits)
-    shaped = shape(factory(compressed, loose), shaper, limits=loose)
+    try:
+        compressed_base = factory(compressed, loose)
+    except ValueError as exc:
+        raise ValueError(f"time-scaled {shaper.name} shaping: the base compressed to "
+                         f"{compressed:.3f} s cannot be built: {exc}") from exc
+    shaped = shape(compressed_base, shaper, limits=loose)
     shaped = shaped.model_copy(update={
         "name": f"{shaped.name}-ts",
         "meta": {**shaped.meta, "time_scaled": True, "compressed_duration": compressed}})

@@ -9,9 +9,9 @@ from collections.abc import Sequence
 from pydantic import ValidationError
 
 from labd import __version__
-from labd.cli import model
+from labd.cli import model, plan
 
-COMMAND_GROUPS = (model,)
+COMMAND_GROUPS = (model, plan)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,222 @@
+"""`labd plan …`: make recipes (standard profiles, input shaping) and export the recipe schema.
+
+Each sub-command is one `configure_<name>(parser)` function, which adds its options and sets
+its handler, plus one `add_parser` line in `register`. `summarize` and `print_summary` are
+shared, so every planner reports a recipe the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from labd.config import load_settings
+from plans import profiles
+from plans.models import MSDModel
+from plans.recipe import Limits, Recipe, json_schema
+from plans.shaping import SHAPERS, for_modes, peaks, shape, time_scaled
+
+PROFILE_KINDS = ("trapezoid", "scurve", "cycloidal", "harmonic", "poly345", "poly4567",
+                 "spline", "impulsive")
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    group = commands.add_parser("plan", help="make recipes: motion profiles and input shaping")
+    sub = group.add_subparsers(dest="plan_command", required=True, metavar="ACTION")
+    configure_profile(sub.add_parser("profile", help="a standard profile, optionally shaped"))
+    configure_schema(sub.add_parser("schema", help="print the recipe JSON Schema"))
+
+
+# ---- shared by every planner --------------------------------------------------------------
+
+def limits_from_args(args: argparse.Namespace) -> Limits:
+    """The configured limits with any --a-max, --j-max or --v-max given on the command line."""
+    limits = load_settings(args.config).limits
+    overrides = {k: getattr(args, k) for k in ("a_max", "j_max", "v_max")
+                 if getattr(args, k, None) is not None}
+    return Limits(**{**limits.model_dump(), **overrides})
+
+
+def add_limit_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--a-max", type=float, help="override the |a| limit (m/s²)")
+    parser.add_argument("--j-max", type=float, help="override the |jerk| limit (m/s³)")
+    parser.add_argument("--v-max", type=float, help="override the |v| limit (m/s)")
+
+
+def summarize(recipe: Recipe, model: MSDModel) -> dict[str, Any]:
+    """Duration, peaks and the model's predicted peak and residual η of a recipe.
+
+    Residual η is the largest |η| in the settle window (recipe.settle_s after the last sample).
+    """
+    _, _, a = recipe.arrays
+    window = round(recipe.settle_s / recipe.dt)
+    eta = model.simulate(np.concatenate([a, np.zeros(window)]), recipe.dt)
+    residual = eta[recipe.n_samples:] if window else eta[-1:]
+    motion = peaks(recipe)
+    return {
+        "name": recipe.name,
+        "duration_s": recipe.duration,
+        "distance_m": recipe.distance,
+        "peak_v_mps": motion["v_max"],
+        "peak_a_mps2": motion["a_max"],
+        "peak_jerk_mps3": motion["j_max"],
+        "predicted_eta_peak_m": float(np.max(np.abs(eta))),
+        "predicted_eta_residual_m": float(np.max(np.abs(residual))),
+        "settle_window_s": recipe.settle_s,
+        "model_modes": model.n_modes,
+    }
+
+
+def with_prediction(recipe: Recipe, model: MSDModel, summary: dict[str, Any]) -> Recipe:
+    """The recipe with the model and its predicted η recorded in meta."""
+    meta = {**recipe.meta,
+            "model": {"kind": "msd", "tank": model.tank.model_dump(), "n_modes": model.n_modes,
+                      "c1": model.c1, "n1": model.n1},
+            "predicted_eta_peak": summary["predicted_eta_peak_m"],
+            "predicted_eta_residual": summary["predicted_eta_residual_m"]}
+    return recipe.model_copy(update={"meta": meta})
+
+
+def print_summary(summary: dict[str, Any], as_json: bool = False) -> None:
+    if as_json:
+        print(json.dumps(summary, indent=2))
+        return
+    print(f"{summary['name']}: {summary['distance_m'] * 1e3:.1f} mm in "
+          f"{summary['duration_s']:.3f} s")
+    print(f"  peak |v| {summary['peak_v_mps']:.3f} m/s, |a| {summary['peak_a_mps2']:.3f} m/s², "
+          f"|jerk| {summary['peak_jerk_mps3']:.1f} m/s³")
+    print(f"  predicted η ({summary['model_modes']} modes): peak "
+          f"{summary['predicted_eta_peak_m'] * 1e3:.2f} mm, residual "
+          f"{summary['predicted_eta_residual_m'] * 1e3:.2f} mm over the next "
+          f"{summary['settle_window_s']:g} s")
+
+
+def concise(exc: ValidationError) -> str:
+    """A recipe validation error as one line per problem, without echoing the input."""
+    parts = []
+    for error in exc.errors():
+        where = ".".join(str(p) for p in error["loc"])
+        parts.append(f"{where}: {error['msg']}" if where else error["msg"])
+    return "; ".join(parts)
+
+
+def save_if_asked(recipe: Recipe, output: Path | None) -> None:
+    if output is None:
+        return
+    recipe.save(output)
+    print(f"wrote {output}")
+
+
+# ---- labd plan profile --------------------------------------------------------------------
+
+def configure_profile(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("kind", choices=PROFILE_KINDS, help="profile family")
+    parser.add_argument("--distance", type=float, required=True, help="net displacement (m)")
+    parser.add_argument("--duration", type=float,
+                        help="motion time (s); optional for scurve (default: time-optimal)")
+    parser.add_argument("--accel-fraction", type=float,
+                        help="trapezoid: share of the duration spent accelerating (0, 0.5]; "
+                             "default: reach a_max")
+    parser.add_argument("--step", action="store_true",
+                        help="trapezoid: strict steps in acceleration (needs a raised --j-max)")
+    parser.add_argument("--waypoint", action="append", default=[], metavar="TAU,SIGMA",
+                        help="spline: at time TAU·duration be at SIGMA·distance (repeatable)")
+    parser.add_argument("--levels", help="impulsive: comma-separated relative plateau levels")
+    parser.add_argument("--shaper", choices=sorted(SHAPERS), help="input shaper to apply")
+    parser.add_argument("--modes", type=int, default=1,
+                        help="shape the first N sloshing modes (convolved shapers; default 1)")
+    parser.add_argument("--time-scaled", action="store_true",
+                        help="compress the base so the shaped motion keeps the duration")
+    parser.add_argument("--name", help="recipe name (default: from the profile)")
+    parser.add_argument("--settle", type=float, default=1.0,
+                        help="recording time after the motion, also the residual window (s)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("-o", "--output", type=Path, help="write the recipe JSON here")
+    add_limit_options(parser)
+    parser.set_defaults(handler=profile_command)
+
+
+def _profile_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {"distance": args.distance}
+    if args.kind != "scurve" or args.duration is not None:
+        if args.duration is None:
+            raise ValueError(f"--duration is required for {args.kind}")
+        kwargs["duration"] = args.duration
+    if args.kind == "trapezoid":
+        kwargs["accel_fraction"] = args.accel_fraction
+        kwargs["step"] = args.step
+    elif args.accel_fraction is not None or args.step:
+        raise ValueError("--accel-fraction and --step apply to the trapezoid only")
+    if args.kind == "spline":
+        kwargs["waypoints"] = [_pair(text) for text in args.waypoint]
+    if args.kind == "impulsive":
+        if not args.levels:
+            raise ValueError("impulsive needs --levels, e.g. --levels 1,-0.5,0.8,-1")
+        kwargs["levels"] = [float(x) for x in args.levels.split(",")]
+    return kwargs
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        tau, sigma = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"--waypoint must be TAU,SIGMA (two numbers), got {text!r}") from None
+    return tau, sigma
+
+
+def build_profile(args: argparse.Namespace, model: MSDModel, limits: Limits) -> Recipe:
+    """The recipe that `labd plan profile` describes, shaped and time-scaled as asked."""
+    if args.modes < 1 or args.modes > model.n_modes:
+        raise ValueError(f"--modes must be between 1 and the model's {model.n_modes} modes, "
+                         f"got {args.modes}")
+    if args.time_scaled and args.shaper is None:
+        raise ValueError("--time-scaled needs a --shaper")
+    if not (math.isfinite(args.settle) and 0 <= args.settle <= 60):
+        raise ValueError(f"--settle must be between 0 and 60 s, got {args.settle}")
+    generator = profiles.GENERATORS[args.kind]
+    kwargs = _profile_kwargs(args)
+    base = generator(**kwargs, limits=limits, name=args.name, settle_s=args.settle)
+    if args.shaper is None:
+        return base
+    shaper = for_modes(args.shaper, model.omega[: args.modes], model.zeta[: args.modes])
+    if args.time_scaled:
+        return time_scaled(base, shaper, limits=limits)
+    return shape(base, shaper, limits=limits, name=args.name)
+
+
+def profile_command(args: argparse.Namespace) -> int:
+    model = load_settings(args.config).msd_model()
+    limits = limits_from_args(args)
+    try:
+        recipe = build_profile(args, model, limits)
+    except ValidationError as exc:
+        raise ValueError(f"the recipe breaks a limit: {concise(exc)}") from None
+    summary = summarize(recipe, model)
+    recipe = with_prediction(recipe, model, summary)
+    print_summary(summary, as_json=args.json)
+    save_if_asked(recipe, args.output)
+    return 0
+
+
+# ---- labd plan schema ---------------------------------------------------------------------
+
+def configure_schema(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", type=Path, help="write the schema here")
+    parser.set_defaults(handler=schema_command)
+
+
+def schema_command(args: argparse.Namespace) -> int:
+    text = json.dumps(json_schema(), indent=2)
+    if args.output is None:
+        sys.stdout.write(text + "\n")
+    else:
+        args.output.write_text(text + "\n")
+        print(f"wrote {args.output}")
+    return 0
