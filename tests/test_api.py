@@ -218,6 +218,23 @@ def test_queue_add_list_get_and_history(server: ServerThread, client: Client) ->
     assert server.inspector.counts()["queued"] == 6
 
 
+def cycloid(duration_s: float, distance_m: float) -> Recipe:
+    t = np.arange(round(duration_s / BASE.dt) + 1) * BASE.dt
+    w = 2 * np.pi / duration_s
+    s = distance_m * (t / duration_s - np.sin(w * t) / (2 * np.pi))
+    v = distance_m / duration_s * (1 - np.cos(w * t))
+    a = distance_m * w / duration_s * np.sin(w * t)
+    return Recipe.from_arrays(f"cycloid-{duration_s:g}s", s, v, a, dt=BASE.dt)
+
+
+def test_a_large_recipe_below_the_cap_is_queued_intact(client: Client) -> None:
+    big = cycloid(8.0, 0.3)
+    assert 100_000 < len(big.to_json()) < CAP
+    (item_id,) = client.add(recipe=big)["item_ids"]
+    stored = client.call("queue.get", {"id": item_id, "include_recipe": True})["recipe"]
+    assert Recipe.model_validate(stored) == big
+
+
 def test_queue_get_shows_results_the_scheduler_recorded(server: ServerThread,
                                                         client: Client) -> None:
     (item_id,) = client.add(recipe=recipe("measured"))["item_ids"]
@@ -285,7 +302,9 @@ def test_plan_preview_matches_the_model(client: Client) -> None:
     assert preview["eta_m"][-1] == pytest.approx(eta[-1], abs=1e-15)
 
 
-def test_invalid_params_name_the_field(client: Client) -> None:
+def test_invalid_params_name_the_field(server: ServerThread, client: Client) -> None:
+    client.add(recipes=[recipe("x"), recipe("y")])
+    before = server.inspector.dump()
     bad = recipe_json("fast")
     bad["a"][12] = 50.0
     with pytest.raises(RemoteError) as info:
@@ -307,6 +326,29 @@ def test_invalid_params_name_the_field(client: Client) -> None:
     with pytest.raises(RemoteError, match="unknown_key"):
         client.call("status", {"unknown_key": 1})
     assert error_code(lambda: client.call("queue.explode")) == ErrorCode.METHOD_NOT_FOUND
+    assert error_code(lambda: client.call("queue.move", {"id": 1, "position": -1})) == \
+        ErrorCode.INVALID_PARAMS
+    assert error_code(lambda: client.call("queue.get", {"id": 2**70})) == \
+        ErrorCode.INVALID_PARAMS
+    assert server.inspector.dump() == before
+
+
+def test_deeply_nested_params_are_refused_cleanly(server: ServerThread, client: Client) -> None:
+    before = server.inspector.dump()
+    raw = Raw(server.endpoint)
+    try:
+        for depth in (600, 5000):
+            deep = recipe_json("deep")
+            deep_meta = '{"k":' * depth + "1" + "}" * depth
+            text = json.dumps({"jsonrpc": "2.0", "id": depth, "method": "queue.add",
+                               "params": {"recipe": deep}})
+            text = text.replace('"meta": {', f'"meta": {{"deep": {deep_meta}, ', 1)
+            reply = raw.exchange(text.encode())
+            assert reply["error"]["code"] in (ErrorCode.PARSE_ERROR, ErrorCode.INVALID_PARAMS)
+            assert len(reply["error"]["message"]) < 1000
+    finally:
+        raw.close()
+    assert server.inspector.dump() == before
 
 
 # -- transports and framing ---------------------------------------------------------------------

@@ -127,12 +127,18 @@ def location(loc: tuple[int | str, ...]) -> str:
     path = ""
     for part in loc:
         path += f"[{part}]" if isinstance(part, int) else (f".{part}" if path else str(part))
-    return path or "params"
+    return _clip(path or "params")
+
+
+def _clip(text: str, limit: int = 200) -> str:
+    # A deeply nested bad value has a very long path; its two ends say where it is.
+    return text if len(text) <= limit else f"{text[:limit // 2]}…{text[-limit // 2:]}"
 
 
 def error_list(exc: ValidationError, prefix: tuple[int | str, ...] = ()) -> list[JsonValue]:
     """The pydantic errors as [{"loc": "recipe.a[12]", "msg": …, "type": …}], at most 20."""
-    return [{"loc": location(prefix + tuple(e["loc"])), "msg": e["msg"], "type": e["type"]}
+    return [{"loc": location(prefix + tuple(e["loc"])), "msg": _clip(e["msg"], 500),
+             "type": e["type"]}
             for e in exc.errors(include_url=False, include_input=False)[:20]]
 
 
@@ -141,7 +147,7 @@ def summarise(exc: ValidationError, prefix: tuple[int | str, ...] = ()) -> str:
     errors = exc.errors(include_url=False, include_input=False)
     first = errors[0]
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{location(prefix + tuple(first['loc']))}: {first['msg']}{more}"
+    return f"{location(prefix + tuple(first['loc']))}: {_clip(first['msg'], 500)}{more}"
 
 
 def dumps(message: Any) -> bytes:

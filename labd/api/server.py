@@ -9,6 +9,8 @@ line).
 
 from __future__ import annotations
 
+import asyncio
+
 import structlog
 import zmq
 import zmq.asyncio
@@ -23,6 +25,10 @@ from labd.api.protocol import (
 )
 
 log = structlog.get_logger("labd.api")
+
+OFF_LOOP_BYTES = 64 * 1024
+"""Frames larger than this are parsed on a worker thread. A 60 s recipe is about 1 MB of JSON and
+takes tens of ms to parse; the float hook runs Python code, so the loop gets the GIL in between."""
 
 
 class ApiServer:
@@ -59,7 +65,10 @@ class ApiServer:
     async def answer(self, raw: bytes) -> bytes | None:
         """The reply to one request frame (None for a notification)."""
         try:
-            request = parse_request(raw, self._max_request_bytes)
+            if len(raw) > OFF_LOOP_BYTES:
+                request = await asyncio.to_thread(parse_request, raw, self._max_request_bytes)
+            else:
+                request = parse_request(raw, self._max_request_bytes)
         except RpcError as error:
             return error_reply(error.request_id, error)
         try:
