@@ -119,3 +119,15 @@ def test_synthetic_config_names_bad_fields() -> None:
         SyntheticConfig(drop_probability=1.5)
     with pytest.raises(ValidationError, match="axis_sign"):
         SyntheticConfig(axis_sign=2)
+
+
+def test_make_source_builds_the_configured_driver() -> None:
+    from drivers.ids import PeakCamera, ReplayCamera, make_source
+
+    assert isinstance(make_source(CameraConfig(driver="ids")), PeakCamera)
+    replay = CameraConfig(driver="replay", replay={"path": "x.mcap"})
+    assert isinstance(make_source(replay), ReplayCamera)
+    synthetic = make_source(CameraConfig(), eta_at=wave, tank_length_m=TANK_LENGTH)
+    assert isinstance(synthetic, SyntheticCamera)
+    with pytest.raises(ValueError, match="eta_at"):
+        make_source(CameraConfig())
