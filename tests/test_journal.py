@@ -266,6 +266,8 @@ def test_remove_and_clear_touch_only_queued_items(journal: Journal) -> None:
         journal.remove(2)
     assert journal.clear(second.campaign_id) == 2
     assert journal.campaign(second.campaign_id).state == "done"
+    assert [c.id for c in journal.campaigns(["done"])] == [second.campaign_id]
+    assert [c.id for c in journal.campaigns()] == [first.campaign_id, second.campaign_id]
     assert queued_names(journal) == ["c"]
     assert journal.clear() == 1
     assert journal.item(running.item_id).item.state == "running"

@@ -134,8 +134,6 @@ class ItemDetail(_Row):
 class ClaimedItem(_Row):
     """The item the scheduler runs next, with everything it needs to run it."""
 
-    model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
-
     item_id: int
     campaign_id: int
     campaign: str

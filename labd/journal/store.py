@@ -251,11 +251,12 @@ class Journal:
 
     def campaigns(self, states: Iterable[CampaignState] | None = None) -> list[CampaignRow]:
         """Every campaign (or those in `states`), oldest first."""
+        wanted = None if states is None else list(states)
+        where = "" if wanted is None else f"WHERE state IN ({_placeholders(wanted)})"
         with self._read() as conn:
-            ids = [row[0] for row in conn.execute("SELECT id FROM campaigns ORDER BY id")]
-            rows = [self._campaign(conn, campaign_id) for campaign_id in ids]
-        wanted = None if states is None else set(states)
-        return [row for row in rows if wanted is None or row.state in wanted]
+            ids = [row[0] for row in conn.execute(
+                f"SELECT id FROM campaigns {where} ORDER BY id", wanted or ())]
+            return [self._campaign(conn, campaign_id) for campaign_id in ids]
 
     def counts(self) -> dict[str, int]:
         """How many items are in each state."""
