@@ -300,7 +300,7 @@ class Journal:
             if item.state != "queued":
                 hint = "; abort the run instead" if item.state == "running" else ""
                 raise ConflictError(f"item {item_id} is {item.state}, only a queued item can be "
-                               f"removed{hint}")
+                                    f"removed{hint}")
             self._set_item_state(conn, item_id, "removed")
             self._log(conn, "item.removed", f"item {item_id} ({item.recipe_name}) removed",
                       campaign_id=item.campaign_id, item_id=item_id)
