@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from labd.cli import main
+from labd.cli.plan import summarize
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.recipe import DEFAULT_LIMITS, Limits, Recipe, json_schema
 
@@ -138,3 +139,22 @@ def test_schema_is_the_recipe_json_schema(tmp_path, capsys):
     out = tmp_path / "schema.json"
     assert main(["plan", "schema", "-o", str(out)]) == 0
     assert json.loads(out.read_text()) == json_schema()
+
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "recipes" / "examples").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
+def test_example_recipes_are_valid_and_their_predictions_are_true(path):
+    recipe = Recipe.load(path)
+    assert recipe.meta["generator"] in ("trapezoid", "scurve", "cycloidal")
+    summary = summarize(recipe, MODEL)
+    assert recipe.meta["predicted_eta_peak"] == pytest.approx(summary["predicted_eta_peak_m"])
+    assert recipe.meta["predicted_eta_residual"] == pytest.approx(
+        summary["predicted_eta_residual_m"])
+
+
+def test_the_examples_include_the_seed_experiment():
+    names = {p.stem for p in EXAMPLES}
+    assert {"cycloidal-1200ms", "trapezoid-1200ms", "trapezoid-1200ms-zv",
+            "trapezoid-1200ms-zv-ts", "scurve-928ms"} <= names
