@@ -143,6 +143,23 @@ class Recipe(BaseModel):
         return cls.model_validate(data, context={"limits": limits})
 
     @classmethod
+    def from_acceleration(
+        cls,
+        name: str,
+        a: ArrayLike,
+        *,
+        settle_s: float = 1.0,
+        meta: dict[str, JsonValue] | None = None,
+        limits: Limits = DEFAULT_LIMITS,
+    ) -> Recipe:
+        """Build and validate a recipe from accelerations (m/s²) on the controller grid
+        `limits.dt`; s and v are their exact integrals from rest (`integrate`)."""
+        acc = np.asarray(a, dtype=float)
+        s, v = integrate(acc, limits.dt)
+        return cls.from_arrays(name, s, v, acc, dt=limits.dt, settle_s=settle_s, meta=meta,
+                               limits=limits)
+
+    @classmethod
     def load(cls, path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Recipe:
         """Read and validate a recipe JSON file."""
         return cls.model_validate_json(Path(path).read_bytes(), context={"limits": limits})

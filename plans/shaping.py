@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from pydantic import JsonValue
 from scipy.optimize import root
 
 from plans.profiles import rebuild
@@ -303,7 +304,8 @@ def convolve(*shapers: Shaper) -> Shaper:
     ordered = [impulses[key] for key in sorted(impulses)]
     times = [t for t, _ in ordered]
     amplitudes = _normalised([a for _, a in ordered])
-    name = "+".join(s.name for s in shapers)
+    names = [s.name for s in shapers]
+    name = f"{names[0]}*{len(names)}" if len(set(names)) == 1 < len(names) else "+".join(names)
     modes = tuple(m for s in shapers for m in s.modes)
     return Shaper(amplitudes, tuple(times), name, modes)
 
@@ -354,6 +356,16 @@ def shape(recipe: Recipe, shaper: Shaper, *, name: str | None = None,
                               settle_s=recipe.settle_s, meta=meta, limits=limits)
 
 
+def shape_acceleration(name: str, a: ArrayLike, shaper: Shaper, *,
+                       meta: dict[str, JsonValue] | None = None, settle_s: float = 1.0,
+                       limits: Limits = DEFAULT_LIMITS) -> Recipe:
+    """A recipe from an acceleration series (m/s², on the `limits.dt` grid, at rest at both
+    ends) shaped by `shaper`: s and v are its exact integrals (`plans.recipe.integrate`)."""
+    shaped = shape_signal(a, limits.dt, shaper)
+    info: dict[str, JsonValue] = {**(meta or {}), "shaper": shaper.describe(limits.dt)}
+    return Recipe.from_acceleration(name, shaped, meta=info, settle_s=settle_s, limits=limits)
+
+
 BaseFactory = Callable[[float, Limits], Recipe]
 """Builds the unshaped base motion for a duration (s), validated against the given limits."""
 
@@ -394,9 +406,9 @@ def time_scaled(base: Recipe | BaseFactory, shaper: Shaper, *, duration: float |
     one of `limits`, `LimitExceededError` says which, by how much, and carries the motion.
     """
     if isinstance(base, Recipe):
-        recipe, factory = base, _rebuilder(base)
-        target = recipe.duration if duration is None else duration
-        dt = recipe.dt
+        factory = _rebuilder(base)
+        target = base.duration if duration is None else duration
+        dt = base.dt
     else:
         if duration is None:
             raise ValueError("time_scaled with a factory needs the target duration")
@@ -413,9 +425,8 @@ def time_scaled(base: Recipe | BaseFactory, shaper: Shaper, *, duration: float |
         raise ValueError(f"time-scaled {shaper.name} shaping: the base compressed to "
                          f"{compressed:.3f} s cannot be built: {exc}") from exc
     shaped = shape(compressed_base, shaper, limits=loose)
-    shaped = shaped.model_copy(update={
-        "name": f"{shaped.name}-ts",
-        "meta": {**shaped.meta, "time_scaled": True, "compressed_duration": compressed}})
+    shaped = shaped.model_copy(update={"name": f"{shaped.name}-ts",
+                                       "meta": {**shaped.meta, "time_scaled": True}})
     needed = peaks(shaped)
     excess = {name: (needed[name], getattr(limits, name)) for name in needed
               if needed[name] > getattr(limits, name) * (1 + 1e-9)}

@@ -66,7 +66,7 @@ def test_time_scaled_keeps_the_duration(tmp_path):
     assert code == 0
     assert recipe.duration == pytest.approx(1.2)
     assert recipe.meta["time_scaled"] is True
-    assert recipe.meta["shaper"]["kind"] == "zv+zv"
+    assert recipe.meta["shaper"]["kind"] == "zv*2"
 
 
 def test_time_scaling_that_cannot_build_the_base_says_so(tmp_path, capsys):

@@ -317,3 +317,12 @@ def test_limits_reject_bad_values_by_name():
         Limits(j_max=math.nan)
     with pytest.raises(ValidationError, match="max_samples"):
         Limits(max_samples=10**7)
+
+
+def test_from_acceleration_integrates_exactly_and_still_validates():
+    recipe = Recipe.from_acceleration("a-only", BASE.arrays[2])
+    for x, y in zip(recipe.arrays, BASE.arrays, strict=True):
+        assert x == pytest.approx(y, abs=1e-12)
+    one_way = np.concatenate([[0.0], np.full(50, 1.0), [0.0]])  # never decelerates
+    with pytest.raises(ValidationError, match="not at rest at the end"):
+        Recipe.from_acceleration("one-way", one_way)

@@ -24,6 +24,7 @@ from plans.shaping import (
     residual_vibration,
     robustness_curve,
     shape,
+    shape_acceleration,
     shape_signal,
     time_scaled,
     two_hump_ei,
@@ -249,3 +250,13 @@ def test_step_trapezoid_keeps_its_steps_after_shaping():
     with pytest.raises(ValueError, match="j_max"):
         shape(base, zv(OMEGA, ZETA))
     assert shape(base, zv(OMEGA, ZETA), limits=loose).n_samples == base.n_samples + 41
+
+
+def test_shape_acceleration_builds_the_same_recipe_from_an_array():
+    base = cycloidal(0.4, 1.0)
+    shaper = for_modes("zvd", [OMEGA, 3 * OMEGA], [ZETA, ZETA])
+    from_array = shape_acceleration("from-array", base.arrays[2], shaper, meta={"origin": "x"})
+    from_recipe = shape(base, shaper)
+    for x, y in zip(from_array.arrays, from_recipe.arrays, strict=True):
+        assert x == pytest.approx(y, abs=1e-12)
+    assert from_array.meta["origin"] == "x" and from_array.meta["shaper"]["kind"] == "zvd*2"

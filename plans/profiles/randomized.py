@@ -7,7 +7,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from pydantic import ValidationError
 
 from plans.profiles.cams import cycloidal, harmonic
 from plans.profiles.splines import impulsive, spline
@@ -61,7 +60,7 @@ def random_recipe(rng: np.random.Generator, kind: str, *, limits: Limits = DEFAU
         for _ in range(12):
             try:
                 return DRAWS[kind](rng, distance, duration, limits, name)
-            except (ValueError, ValidationError):  # too fast, or left the workspace
+            except ValueError:  # too fast, or left the workspace (ValidationError is one)
                 duration = round(duration * 1.25 / dt) * dt
     raise ValueError(f"could not draw a valid {kind} recipe within {limits!r}")
 
