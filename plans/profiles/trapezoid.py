@@ -9,6 +9,7 @@ decelerating); the S-curve is the fastest such motion under v, a and jerk limits
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from scipy.optimize import brentq
@@ -29,8 +30,7 @@ def double_pulse(t: FloatArray, duration: float, t_acc: float, t_ramp: float,
     """a(t) (m/s²): a pulse of `peak` over [0, t_acc] with linear ramps of `t_ramp` s, and its
     negative over [duration − t_acc, duration]. Antisymmetric about mid-time."""
     def pulse(u: FloatArray) -> FloatArray:
-        edge = np.minimum(u, t_acc - u)
-        level = np.ones_like(u) if t_ramp == 0 else np.clip(edge / t_ramp, 0.0, 1.0)
+        level = np.clip(np.minimum(u, t_acc - u) / t_ramp, 0.0, 1.0)
         return np.where((u > 0) & (u < t_acc), peak * level, 0.0)
     return pulse(t) - pulse(t - (duration - t_acc))
 
@@ -52,15 +52,16 @@ def trapezoid(distance: float, duration: float, accel_fraction: float | None = N
     """
     check_distance(distance, limits)
     n = sample_count(duration, limits.dt)
-    j = math.inf if step else (limits.j_max if jerk is None else jerk)
-    if not j > 0:
-        raise ValueError(f"jerk must be positive (m/s³), got {jerk!r}")
+    j = limits.j_max if jerk is None else jerk
+    if not (math.isfinite(j) and j > 0):
+        raise ValueError(f"jerk must be positive and finite (m/s³; step=True for steps), "
+                         f"got {jerk!r}")
     sign, d = _signed(distance)
     t = sample_times(n, limits.dt)
 
     def ramp(peak: float) -> float:
         # A step on the grid is the one-sample ramp: the sharpest a sampled profile can be.
-        return limits.dt if math.isinf(j) else peak / j
+        return limits.dt if step else peak / j
 
     def profile(t_acc: float, peak: float) -> FloatArray:
         return double_pulse(t, duration, t_acc, ramp(peak), peak)
@@ -74,8 +75,8 @@ def trapezoid(distance: float, duration: float, accel_fraction: float | None = N
         if not (0 < accel_fraction <= 0.5):
             raise ValueError(f"accel_fraction must be in (0, 0.5], got {accel_fraction!r}")
         t_acc = accel_fraction * duration
-        peak = _peak_for_fraction(d, duration, t_acc, j, lambda p: end_position(
-            profile(t_acc, p), limits.dt))
+        peak = _peak_for_fraction(d, duration, t_acc, math.inf if step else j,
+                                  lambda p: end_position(profile(t_acc, p), limits.dt))
         mode = "fraction"
     params = {"distance": distance, "duration": duration, "accel_fraction": t_acc / duration,
               "jerk": None if step else j, "step": step}
@@ -86,14 +87,20 @@ def trapezoid(distance: float, duration: float, accel_fraction: float | None = N
                   params=params, limits=limits, settle_s=settle_s, resolved=resolved)
 
 
-def _peak_for_fraction(d: float, duration: float, t_acc: float, j: float, reach) -> float:
+Reach = Callable[[float], float]
+"""The distance (m) a sampled profile covers, as a function of its one free parameter."""
+
+
+def _peak_for_fraction(d: float, duration: float, t_acc: float, j: float,
+                       reach: Reach) -> float:
     """Peak acceleration (m/s²) whose sampled profile covers `d`; `reach(peak)` is its distance.
 
-    Continuous: d = A·(t_acc − A/j)·(duration − t_acc), which needs t_acc² ≥ 4·v/j.
+    Continuous: d = A·(t_acc − A/j)·(duration − t_acc), which needs t_acc² ≥ 4·v/j. With steps
+    (j = ∞) the ramps are one sample whatever the peak, so the distance is linear in it.
     """
     v = d / (duration - t_acc)
     if math.isinf(j):
-        return v / t_acc * d / reach(v / t_acc)  # distance is linear in the peak
+        return v / t_acc * d / reach(v / t_acc)
     if t_acc**2 < 4 * v / j:
         raise ValueError(f"an acceleration phase of {t_acc:.4f} s cannot reach {v:.4g} m/s at "
                          f"jerk {j:g} m/s³; raise accel_fraction or jerk")
@@ -102,7 +109,7 @@ def _peak_for_fraction(d: float, duration: float, t_acc: float, j: float, reach)
 
 
 def _fraction_for_peak(d: float, duration: float, peak: float, t_ramp: float,
-                       reach) -> float:
+                       reach: Reach) -> float:
     """Acceleration-phase length (s) at which a trapezoid of `peak` with ramps of `t_ramp` s
     covers `d` (at most half the duration); `reach(t_acc)` is the sampled profile's distance."""
     top = (duration + t_ramp) / 2  # the longest useful phase: the cruise vanishes
@@ -177,7 +184,7 @@ def scurve(distance: float, duration: float | None = None, *, v_max: float | Non
         # Sampling moves the distance by O(dt²); if closing it back needs more than the slack
         # the grid's rounding-up leaves, one more sample gives it.
         n = max(2, math.ceil(optimal / dt - 1e-9))
-        while not _within(profile(n), dt, d, v_lim, a_lim, j_lim):
+        while not _within(profile(n), dt, v_lim, a_lim, j_lim):
             n += 1
     else:
         n = sample_count(duration, dt)
@@ -190,8 +197,7 @@ def scurve(distance: float, duration: float | None = None, *, v_max: float | Non
                   resolved=resolved)
 
 
-def _within(a: FloatArray, dt: float, d: float, v_lim: float, a_lim: float,
-            j_lim: float) -> bool:
+def _within(a: FloatArray, dt: float, v_lim: float, a_lim: float, j_lim: float) -> bool:
     _, v = integrate(a, dt)
     slack = 1 + 1e-10
     return bool(np.max(np.abs(a)) <= a_lim * slack
