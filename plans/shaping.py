@@ -406,6 +406,8 @@ def time_scaled(base: Recipe | BaseFactory, shaper: Shaper, *, duration: float |
     one of `limits`, `LimitExceededError` says which, by how much, and carries the motion.
     """
     if isinstance(base, Recipe):
+        if "shaper" in base.meta:
+            raise ValueError(f"recipe {base.name!r} is already shaped; pass its unshaped base")
         factory = _rebuilder(base)
         target = base.duration if duration is None else duration
         dt = base.dt

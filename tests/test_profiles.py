@@ -216,3 +216,12 @@ def test_rebuild_needs_a_known_generator():
     with pytest.raises(ValueError, match="not made by a generator"):
         rebuild(alien)
     assert rebuild(recipe, duration=1.2).duration == pytest.approx(1.2)
+
+
+def test_rebuild_keeps_mirroring_and_refuses_shaped_recipes():
+    from plans.shaping import shape, zv
+
+    recipe = trapezoid(0.5, 1.2, 0.3)
+    assert rebuild(recipe.mirrored()).distance == -0.5
+    with pytest.raises(ValueError, match="already shaped"):
+        rebuild(shape(recipe, zv(19.0, 0.03)))

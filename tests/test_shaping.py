@@ -260,3 +260,9 @@ def test_shape_acceleration_builds_the_same_recipe_from_an_array():
     for x, y in zip(from_array.arrays, from_recipe.arrays, strict=True):
         assert x == pytest.approx(y, abs=1e-12)
     assert from_array.meta["origin"] == "x" and from_array.meta["shaper"]["kind"] == "zvd*2"
+
+
+def test_time_scaling_a_shaped_recipe_is_refused():
+    shaped = shape(trapezoid(0.6, 1.2, 0.3), zv(OMEGA, ZETA))
+    with pytest.raises(ValueError, match="already shaped"):
+        time_scaled(shaped, zv(OMEGA, ZETA))

@@ -32,17 +32,24 @@ GENERATORS: dict[str, Callable[..., Recipe]] = {
 
 def rebuild(recipe: Recipe, *, duration: float | None = None,
             limits: Limits = DEFAULT_LIMITS) -> Recipe:
-    """The recipe's profile made again from its meta, optionally at another `duration` (s)."""
+    """The recipe's profile made again from its meta, optionally at another `duration` (s).
+
+    A mirrored recipe comes back mirrored. A shaped one is refused: its meta describes the base
+    it was shaped from, so rebuild that and shape it again.
+    """
     generator = recipe.meta.get("generator")
     params = recipe.meta.get("params")
     if generator not in GENERATORS or not isinstance(params, dict):
         raise ValueError(f"recipe {recipe.name!r} was not made by a generator in plans.profiles "
                          f"(meta generator = {generator!r}); pass a factory instead")
+    if "shaper" in recipe.meta:
+        raise ValueError(f"recipe {recipe.name!r} is already shaped; rebuild its base instead")
     kwargs: dict[str, Any] = dict(params)
     if duration is not None:
         kwargs["duration"] = duration
-    return GENERATORS[str(generator)](**kwargs, limits=limits, name=recipe.name,
-                                      settle_s=recipe.settle_s)
+    rebuilt = GENERATORS[str(generator)](**kwargs, limits=limits, name=recipe.name,
+                                         settle_s=recipe.settle_s)
+    return rebuilt.mirrored() if recipe.meta.get("mirrored") else rebuilt
 
 
 __all__ = [
