@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from mcap.reader import make_reader
 from pydantic import ValidationError
 
 from labd.recorder import Recorder, RecorderError, RecordingClosedError, TrialClock, naming
+from labd.recorder.mcap_file import TrialFile
 
 POSE = {"x_mm": 1.0, "y_mm": 2.0, "z_mm": 3.0, "o_deg": 0.0, "a_deg": 90.0, "t_deg": 0.0}
 SETPOINT = {"seq": 0, "s": 0.0, "v": 0.0, "a": 0.0, "pose": POSE}
@@ -206,6 +208,33 @@ def test_a_burst_over_the_budget_keeps_the_books_straight(tmp_path: Path) -> Non
     assert topic_counts(path).get("/camera/image", 0) == written
     assert 0 < stats.queue_high_water_bytes <= budget
     assert stats.queued_bytes == 0 and stats.queued_messages == 0
+
+
+def test_frames_overflowing_the_queue_leave_room_for_the_measurements(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the writer stalled (a slow disk), frames fill their share of the budget and are
+    dropped, while every setpoint-sized message still fits in the reserve."""
+    gate = threading.Event()
+    write_image = TrialFile.write_image
+
+    def stalled(self: TrialFile, *args: Any) -> int:
+        gate.wait(timeout=30)
+        return write_image(self, *args)
+
+    monkeypatch.setattr(TrialFile, "write_image", stalled)
+    recording = Recorder(tmp_path, queue_bytes=64 * 4096).open_trial(
+        "c", 1, "r", recipe_json="{}", config={}, calibration=None)
+    image = np.full((64, 64), 9, dtype=np.uint8)
+    t = time.monotonic_ns()
+    for k in range(100):
+        recording.image(t + k, k, image)
+        recording.model_eta(t + k, {"analytic": 0.0})
+    gate.set()
+    path = recording.finish({}, "completed").result(timeout=30)
+    stats = recording.stats()
+    assert stats.dropped.get("/camera/image", 0) > 0
+    assert "/model/eta" not in stats.dropped
+    assert topic_counts(path)["/model/eta"] == 100
 
 
 def test_a_failed_writer_is_reported_and_nothing_is_silently_lost(tmp_path: Path) -> None:

@@ -25,9 +25,12 @@ from pydantic import BaseModel
 from labd.recorder import metadata, topics
 from labd.recorder.naming import FINAL_SUFFIX, part_path
 
-# Chunks are cut by the flush cadence (100 ms ≈ 14 MB of ROI frames at 180 fps); this cap only
-# bounds a chunk if flushes ever stop coming.
-CHUNK_SIZE_BYTES: Final = 32 * 1024 * 1024
+# Small chunks: each 768 kB ROI frame closes the chunk it lands in, so every copy, the CRC and
+# the lz4 pass run on data that is still in the CPU cache. Measured on the lab-class 2-core VM
+# (benchmarks/bench_recorder.py): 256 KiB chunks write ~2.6× faster than 32 MiB ones, at the
+# same ratio (lz4's window is 64 KiB). When only small JSON messages flow, the flush cadence
+# closes the chunk instead.
+CHUNK_SIZE_BYTES: Final = 256 * 1024
 PROFILE: Final = ""  # no ROS profile: protobuf and JSON channels
 LIBRARY: Final = "labd.recorder"
 

@@ -7,8 +7,9 @@ chunk at least every `flush_interval_s` while data is pending.
 
 The queue is bounded by bytes, not by count: a frame weighs 768 kB and a setpoint a few hundred
 bytes. If the writer ever falls behind by more than the budget, new messages are dropped and
-counted, so the loop is never blocked by a slow disk; at the default 512 MiB that is about 3.7 s
-of 180 fps ROI frames.
+counted, so the loop is never blocked by a slow disk; at the default 512 MiB that is about 3.5 s
+of 180 fps ROI frames. Frames may not use the last 1/8 of the budget (at most 16 MiB), so when
+frames overflow, the small measurement topics are still recorded.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ from labd.recorder.mcap_file import TrialFile
 DEFAULT_QUEUE_BYTES: Final = 512 * 1024 * 1024
 DEFAULT_FLUSH_INTERVAL_S: Final = 0.1
 _JSON_MESSAGE_BYTES: Final = 512  # budget charge for a JSON message, before it is serialised
+# Part of the budget only small JSON messages may use: if frames ever overflow the queue, the
+# setpoints, feedback and η (the trial's measurements) still get through.
+_JSON_RESERVE_BYTES: Final = 16 * 1024 * 1024
 _UINT32: Final = 2**32
 
 
@@ -126,6 +130,7 @@ class TrialRecording:
         self.clock = clock
         self._file = trial_file
         self._queue_budget = queue_bytes
+        self._image_budget = queue_bytes - min(_JSON_RESERVE_BYTES, queue_bytes // 8)
         self._flush_interval_ns = int(flush_interval_s * 1e9)
         self._image_frame = image_frame
         self._queue: queue.SimpleQueue[_Entry | _Finish] = queue.SimpleQueue()
@@ -176,7 +181,8 @@ class TrialRecording:
         if image.dtype != np.uint8 or image.ndim != 2 or 0 in image.shape:
             raise ValueError(f"image must be a non-empty 2-D uint8 (Mono8) array, got "
                              f"dtype {image.dtype} shape {image.shape}")
-        return self._put(topics.CAMERA_IMAGE, log_time, sequence % _UINT32, image, image.nbytes)
+        return self._put(topics.CAMERA_IMAGE, log_time, sequence % _UINT32, image, image.nbytes,
+                         self._image_budget)
 
     def setpoint(self, t_ns: int, setpoint: dict[str, Any]) -> bool:
         """Queue a setpoint (fields of `topics.Setpoint`); its `seq` is the message sequence."""
@@ -261,14 +267,15 @@ class TrialRecording:
 
     def _put_json(self, topic: str, t_ns: int, message: BaseModel,
                   sequence: int | None = None) -> bool:
-        return self._put(topic, self.clock.log_time(t_ns), sequence, message, _JSON_MESSAGE_BYTES)
+        return self._put(topic, self.clock.log_time(t_ns), sequence, message, _JSON_MESSAGE_BYTES,
+                         self._queue_budget)
 
     def _put(self, topic: str, log_time: int, sequence: int | None,
-             payload: NDArray[np.uint8] | BaseModel, charge: int) -> bool:
+             payload: NDArray[np.uint8] | BaseModel, charge: int, budget: int) -> bool:
         with self._lock:
             if self._finish_future is not None:
                 raise RecordingClosedError(f"{self.path.name} is finished; {topic} refused")
-            if self._error is not None or self._queued_bytes + charge > self._queue_budget:
+            if self._error is not None or self._queued_bytes + charge > budget:
                 self._dropped[topic] += 1
                 return False
             self._queued_bytes += charge
