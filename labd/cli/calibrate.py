@@ -6,8 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from labd.cli.vision import read_mono8
-from labd.vision import Roi, calibrate_camera
+from labd.cli.vision import read_mono8, roi_argument
+from labd.vision import calibrate_camera
 from labd.vision.calibration import DEFAULT_MIN_VIEWS
 from labd.vision.frames import crop
 from labd.vision.mtf import slanted_edge_mtf
@@ -58,7 +58,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                      help="sensor pixel pitch (m; default 4.8e-6, the PYTHON 2000)")
     mtf.add_argument("--magnification", type=_positive, metavar="M",
                      help="optical magnification (image/object) for object-plane figures")
-    mtf.add_argument("--roi", type=Roi.parse, metavar="X,Y,W,H",
+    mtf.add_argument("--roi", type=roi_argument, metavar="X,Y,W,H",
                      help="region holding the edge (default: the whole image)")
     mtf.add_argument("--csv", type=Path, metavar="FILE",
                      help="also write the curve: frequency (cycles/px), MTF")

@@ -14,6 +14,14 @@ from labd.config import load_settings
 from labd.vision import FrameError, Roi, SurfaceExtractor, VisionConfig
 
 
+def roi_argument(text: str) -> Roi:
+    """`--roi X,Y,W,H` for argparse, with the validator's message on error."""
+    try:
+        return Roi.parse(text)
+    except ValueError as exc:  # pydantic's ValidationError is a ValueError too
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def register(commands: argparse._SubParsersAction) -> None:
     group = commands.add_parser("vision", help="measure the free surface in camera images")
     sub = group.add_subparsers(dest="vision_command", required=True, metavar="ACTION")
@@ -25,7 +33,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                          help="classic: the seed's pipeline; subpixel (default): the robust one")
     extract.add_argument("--tank-length", type=float, metavar="M",
                          help="tank length L (m) for η = slope·L/2 (default: the config's tank)")
-    extract.add_argument("--roi", type=Roi.parse, metavar="X,Y,W,H",
+    extract.add_argument("--roi", type=roi_argument, metavar="X,Y,W,H",
                          help="measured region in pixels (default: the whole image)")
     extract.add_argument("--axis-sign", type=int, choices=(1, -1), default=1,
                          help="+1 when the flask axis s grows with the image column")
