@@ -204,8 +204,10 @@ class Recipe(BaseModel):
         """The same motion reversed in direction (s, v, a negated), for alternating campaigns."""
         s, v, a = self.arrays
         meta = {**self.meta, "mirrored": not bool(self.meta.get("mirrored", False))}
-        return self.model_copy(update={"s": tuple((-s).tolist()), "v": tuple((-v).tolist()),
-                                       "a": tuple((-a).tolist()), "meta": meta})
+        # A fresh model, not model_copy: a copy would carry the cached `arrays` of the original.
+        fields = {**self.model_dump(), "s": tuple((-s).tolist()), "v": tuple((-v).tolist()),
+                  "a": tuple((-a).tolist()), "meta": meta}
+        return type(self).model_construct(**fields)
 
 
 def _check_json_finite(value: JsonValue, path: str) -> None:

@@ -1,0 +1,54 @@
+"""One trial's view of the camera: frames and their η go to the recording and are kept for the
+trial's metrics."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.ids.source import Frame
+from labd.recorder.topics import SurfaceEta
+from labd.recorder.trial import TrialRecording
+from labd.vision.fit import SurfaceFit
+
+_ETA_FIELDS = frozenset(SurfaceEta.model_fields) - {"frame_id"}
+
+
+def surface_message(frame_id: int, fit: SurfaceFit) -> dict[str, object]:
+    """The `/slosh/eta` message for one frame's fit (unmeasured numbers left out)."""
+    values = {k: v for k, v in fit.as_dict().items() if k in _ETA_FIELDS and v is not None}
+    return {"frame_id": frame_id, **values}
+
+
+@dataclass
+class TrialCapture:
+    """A frame listener for the open trial. Times are host monotonic ns, η in m."""
+
+    recording: TrialRecording
+    frames: int = 0
+    drops: int = 0
+    incomplete: int = 0
+    times_ns: list[int] = field(default_factory=list)
+    eta_m: list[float] = field(default_factory=list)
+    truth_times_ns: list[int] = field(default_factory=list)
+    truth_m: list[float] = field(default_factory=list)
+
+    def __call__(self, frame: Frame, fit: SurfaceFit) -> None:
+        t = frame.host_time_ns
+        self.recording.image(t, frame.frame_id, frame.image)
+        self.recording.eta(t, surface_message(frame.frame_id, fit))
+        self.frames += 1
+        self.drops += frame.drops.missing
+        self.incomplete += int(frame.incomplete)
+        if fit.ok:
+            self.times_ns.append(t)
+            self.eta_m.append(fit.eta_m)
+        if frame.truth is not None:
+            self.truth_times_ns.append(t)
+            self.truth_m.append(frame.truth.eta_m)
+
+    def measured(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The trusted measurements: host times (ns) and η (m)."""
+        return np.asarray(self.times_ns, dtype=np.int64), np.asarray(self.eta_m)
