@@ -75,7 +75,7 @@ async def test_the_part_grows_chunk_by_chunk_while_data_flows(tmp_path: Path) ->
 
 
 def test_messages_wait_in_the_chunk_until_the_interval_is_up(tmp_path: Path) -> None:
-    recording = open_trial(tmp_path, flush_interval_s=30.0)
+    recording = open_trial(tmp_path, flush_interval_s=10.0)
     t0 = time.monotonic_ns()
     for k in range(10):
         recording.model_eta(t0 + k, {"analytic": 0.0})

@@ -151,6 +151,17 @@ def test_bad_names_are_refused(tmp_path: Path, campaign: str, seq: int, recipe: 
                                       calibration=None)
 
 
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"queue_bytes": 0}, "queue_bytes"), ({"queue_bytes": 1.5e9}, "queue_bytes"),
+    ({"flush_interval_s": 0.0}, "flush_interval_s"),
+    ({"flush_interval_s": math.nan}, "flush_interval_s"),
+    ({"flush_interval_s": 60.0}, "flush_interval_s"), ({"image_frame": ""}, "image_frame")])
+def test_bad_recorder_settings_are_refused(tmp_path: Path, kwargs: dict[str, Any],
+                                           match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        Recorder(tmp_path, **kwargs)
+
+
 def test_a_bad_trial_row_leaves_the_recording_open(recorder: Recorder) -> None:
     recording = open_trial(recorder)
     recording.setpoint(time.monotonic_ns(), SETPOINT)
@@ -273,6 +284,15 @@ def test_safe_names_are_one_portable_path_component(text: str) -> None:
         return
     assert re.fullmatch(r"[A-Za-z0-9_]([A-Za-z0-9._-]*[A-Za-z0-9_])?", name)
     assert len(name) <= 80 and name not in (".", "..")
+
+
+def test_the_start_instant_names_the_file(tmp_path: Path) -> None:
+    an_hour_ago = time.monotonic_ns() - 3600 * 10**9
+    recording = Recorder(tmp_path).open_trial("c", 2, "r", recipe_json="{}", config={},
+                                              calibration=None, started_monotonic_ns=an_hour_ago)
+    expected = naming.utc_stamp(recording.clock.log_time(an_hour_ago))
+    assert recording.path.name == f"{expected}_0002_r.mcap"
+    assert recording.finish({}, "completed").result(timeout=30).name == recording.path.name
 
 
 def test_trial_stem_sorts_by_time_and_names_seq_and_recipe() -> None:

@@ -5,6 +5,7 @@ A reader gets the original back with `{k: json.loads(v) for k, v in record.metad
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 from importlib.metadata import PackageNotFoundError, version
@@ -55,6 +56,7 @@ def parse_json_object(text: str, what: str) -> dict[str, Any]:
     return value
 
 
+@functools.cache  # reading package metadata touches the disk; the answer never changes
 def software_versions() -> dict[str, str]:
     """The versions of Python and of the packages that shape the file."""
     versions = {"python": platform.python_version(), "platform": platform.platform()}

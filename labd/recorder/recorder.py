@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,13 @@ class Recorder:
                  flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
                  image_frame: str = "camera",
                  compression: CompressionType = CompressionType.LZ4) -> None:
+        if isinstance(queue_bytes, bool) or not isinstance(queue_bytes, int) or queue_bytes <= 0:
+            raise ValueError(f"queue_bytes must be a positive integer, got {queue_bytes!r}")
+        if not (isinstance(flush_interval_s, int | float)
+                and math.isfinite(flush_interval_s) and 0 < flush_interval_s <= 10):
+            raise ValueError(f"flush_interval_s must be in (0, 10] s, got {flush_interval_s!r}")
+        if not image_frame:
+            raise ValueError("image_frame must be a non-empty coordinate frame name")
         self.data_dir = Path(data_dir)
         self._queue_bytes = queue_bytes
         self._flush_interval_s = flush_interval_s
@@ -61,7 +69,7 @@ class Recorder:
             calibration=metadata.encode(
                 {"available": False} if calibration is None
                 else {"available": True, **calibration}, "calibration"),
-            versions=metadata.encode(metadata.software_versions(), "versions"),
+            versions=metadata.encode(dict(metadata.software_versions()), "versions"),
             clock=metadata.encode({"wall0_ns": clock.wall0_ns, "mono0_ns": clock.mono0_ns,
                                    "started_wall_ns": started_wall_ns,
                                    "campaign": campaign, "seq": seq,

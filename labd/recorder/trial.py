@@ -14,7 +14,6 @@ frames overflow, the small measurement topics are still recorded.
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
 import time
@@ -123,10 +122,6 @@ class TrialRecording:
 
     def __init__(self, trial_file: TrialFile, clock: TrialClock, *, queue_bytes: int,
                  flush_interval_s: float, image_frame: str) -> None:
-        if queue_bytes <= 0:
-            raise ValueError(f"queue_bytes must be > 0, got {queue_bytes}")
-        if not (math.isfinite(flush_interval_s) and flush_interval_s > 0):
-            raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
         self.clock = clock
         self._file = trial_file
         self._queue_budget = queue_bytes
