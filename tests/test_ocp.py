@@ -12,10 +12,10 @@ from pydantic import ValidationError
 from plans.ocp import InfeasibleError, OCPProblem, plan
 from plans.ocp.feasibility import jerk_limited_time, min_peak, reach, shortest_reach
 from plans.ocp.fixed_time import solve_slosh
-from plans.ocp.prediction import ModalPrediction, hit_endpoints, integrate
+from plans.ocp.prediction import ModalPrediction, hit_endpoints, terminal_map
 from plans.ocp.result import predict_eta, slosh_cost
 from plans.ocp.time_optimal import shortest_intervals
-from plans.recipe import Recipe
+from plans.recipe import Recipe, integrate
 
 D, ETA = 0.6, 0.005
 
@@ -66,19 +66,22 @@ def test_free_response_rows_continue_the_simulation_at_rest() -> None:
                                atol=1e-13)
 
 
-def test_integration_is_exact_for_piecewise_linear_acceleration() -> None:
-    # a = j·t (constant jerk) gives v = j t²/2 and s = j t³/6 exactly.
-    dt, jerk = 0.004, 7.0
-    t = np.arange(101) * dt
-    v, s = integrate(jerk * t, dt)
-    np.testing.assert_allclose(v, jerk * t**2 / 2, atol=1e-14)
-    np.testing.assert_allclose(s, jerk * t**3 / 6, atol=1e-14)
+def test_terminal_map_is_the_exact_integral_of_piecewise_linear_acceleration() -> None:
+    rng = np.random.default_rng(2)
+    acc = rng.normal(size=257)
+    s, v = integrate(acc, 0.004)
+    np.testing.assert_allclose(terminal_map(257, 0.004) @ acc, [v[-1], s[-1]], rtol=1e-12,
+                               atol=1e-15)
+    # Constant jerk j from rest: v(T) = j T²/2 and s(T) = j T³/6.
+    t = np.arange(101) * 0.004
+    np.testing.assert_allclose(terminal_map(101, 0.004) @ (7.0 * t),
+                               [7.0 * t[-1] ** 2 / 2, 7.0 * t[-1] ** 3 / 6], rtol=1e-12)
 
 
 def test_hit_endpoints_lands_exactly_at_rest_at_the_distance() -> None:
     rng = np.random.default_rng(1)
     a = hit_endpoints(rng.normal(size=301), 0.004, 0.6)
-    v, s = integrate(a, 0.004)
+    s, v = integrate(a, 0.004)
     assert a[0] == a[-1] == 0.0
     assert abs(v[-1]) < 1e-13 and s[-1] == pytest.approx(0.6, abs=1e-13)
 

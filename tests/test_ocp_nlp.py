@@ -8,7 +8,7 @@ import pytest
 from plans.ocp import InfeasibleError, OCPProblem, plan
 from plans.ocp.baseline import seed_baseline
 from plans.ocp.dynamics import ShootingDynamics, msd_readouts, msd_rhs
-from plans.ocp.feasibility import prediction_for
+from plans.ocp.feasibility import min_peak, prediction_for
 from plans.ocp.fixed_time import solve_slosh
 from plans.ocp.hybrid import first_mode_zv
 from plans.ocp.mixing import resonant_pass
@@ -80,43 +80,50 @@ def test_mixing_is_feasible_and_shakes_far_more_than_slosh_minimisation() -> Non
     assert recipe.meta["predicted_eta_peak"] == pytest.approx(problem.eta_max, rel=1e-3)
 
 
-def test_hybrid_meets_the_target_duration_and_is_the_shaped_inner_motion() -> None:
+def inner_motion(shaped_acc: np.ndarray, problem: OCPProblem) -> np.ndarray:
+    """Undo the ZV shaper: a_inner[k] = (a[k] − Σ_{i>0} A_i a_inner[k − n_i]) / A_0."""
+    offsets, amplitudes = first_mode_zv(problem).on_grid(problem.dt)
+    inner = np.zeros_like(shaped_acc)
+    for k in range(shaped_acc.size):
+        later = sum(amp * inner[k - n] for n, amp in zip(offsets[1:], amplitudes[1:],
+                                                         strict=True) if k >= n)
+        inner[k] = (shaped_acc[k] - later) / amplitudes[0]
+    return inner
+
+
+def test_hybrid_meets_the_target_and_is_a_shorter_motion_shaped_by_zv() -> None:
     problem = OCPProblem(goal="slosh", duration=1.5, hybrid="zv")
     recipe = plan(problem)
     assert recipe.duration == pytest.approx(1.5, abs=1e-12)
     assert_satisfies_everything(problem, recipe)
-    shaper = first_mode_zv(problem)
-    offsets, amplitudes = shaper.on_grid(problem.dt)
-    n_delay = offsets[-1]
+    n_delay = first_mode_zv(problem).on_grid(problem.dt)[0][-1]
     assert recipe.meta["base_duration"] == pytest.approx(1.5 - n_delay * problem.dt)
-    # Linear, shift-invariant model: the shaped η is the shaper's mix of delayed inner η.
-    inner = problem.model_copy(update={"hybrid": None, "duration": 1.5 - n_delay * problem.dt,
-                                       "settle": problem.settle + n_delay * problem.dt})
-    inner_acc, _ = solve_slosh(inner, inner.n_intervals)
-    tail = np.zeros(problem.settle_samples + n_delay)
-    inner_eta = problem.model.simulate(np.concatenate([inner_acc, tail]), problem.dt)
-    mixed = sum(amp * np.concatenate([np.zeros(n), inner_eta[: inner_eta.size - n]])
-                for n, amp in zip(offsets, amplitudes, strict=True))
-    shaped_acc = np.asarray(recipe.arrays[2])
-    shaped_eta = problem.model.simulate(
-        np.concatenate([shaped_acc, np.zeros(problem.settle_samples)]), problem.dt)
-    np.testing.assert_allclose(shaped_eta, mixed[: shaped_eta.size], atol=1e-9)
+    inner = inner_motion(np.asarray(recipe.arrays[2]), problem)
+    n_inner = problem.n_intervals - n_delay
+    assert np.max(np.abs(inner[n_inner + 1:])) < 1e-7  # the inner motion ended T − delay in
+    assert np.max(np.abs(inner)) > 1.0
+    # Shaped motions are a subset of all motions: the hybrid cannot cost less than the QP.
+    plain = plan(problem.model_copy(update={"hybrid": None}))
+    assert recipe.meta["slosh_cost"] >= plain.meta["slosh_cost"]
+    assert recipe.meta["predicted_eta_residual"] < plain.meta["predicted_eta_residual"]
 
 
-def test_hybrid_time_optimal_adds_exactly_the_delay() -> None:
+def test_hybrid_time_optimal_lies_between_the_plain_optimum_and_plus_the_delay() -> None:
     problem = OCPProblem(goal="time", hybrid="zv")
     recipe = plan(problem)
     assert_satisfies_everything(problem, recipe)
-    offsets, _ = first_mode_zv(problem).on_grid(problem.dt)
-    longer = problem.model_copy(update={"hybrid": None, "settle": problem.settle
-                                        + offsets[-1] * problem.dt})
-    expected = shortest_intervals(longer).n_intervals + offsets[-1]
-    assert recipe.n_samples - 1 == expected
+    n_hybrid = recipe.n_samples - 1
+    n_plain = shortest_intervals(problem.model_copy(update={"hybrid": None})).n_intervals
+    n_delay = first_mode_zv(problem).on_grid(problem.dt)[0][-1]
+    # Shaping the plain optimum (with a settle window longer by the delay) is a feasible hybrid.
+    assert n_plain <= n_hybrid <= n_plain + n_delay
+    assert min_peak(problem, n_hybrid - 1).value > problem.eta_max
 
 
 def test_hybrid_too_short_for_the_delay_is_rejected() -> None:
-    with pytest.raises(InfeasibleError, match="shorter than the ZV delay"):
+    with pytest.raises(InfeasibleError, match="shorter than the ZV delay") as info:
         plan(OCPProblem(goal="slosh", duration=0.16, hybrid="zv"))
+    assert info.value.constraint == "duration"
 
 
 def test_seed_baseline_never_beats_the_global_optimum() -> None:

@@ -9,9 +9,9 @@ from collections.abc import Sequence
 from pydantic import ValidationError
 
 from labd import __version__
-from labd.cli import calibrate, model, plan, vision
+from labd.cli import calibrate, emulator, model, plan, vision
 
-COMMAND_GROUPS = (model, vision, calibrate, plan)
+COMMAND_GROUPS = (model, vision, calibrate, plan, emulator)
 
 
 def build_parser() -> argparse.ArgumentParser:

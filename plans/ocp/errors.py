@@ -15,8 +15,9 @@ class PlanningError(ValueError):
 class InfeasibleError(PlanningError):
     """No motion satisfies the constraints; `constraint` names the one that makes it so.
 
-    `constraint` is "eta_max" (the wave-height limit is too small for the duration) or "limits"
-    (a_max, j_max, v_max or the workspace cannot cover the distance in the duration).
+    `constraint` is "eta_max" (the wave-height limit is too small for the duration), "limits"
+    (a_max, j_max, v_max or the workspace cannot cover the distance in the duration) or
+    "duration" (a hybrid plan shorter than its shaper's delay).
     """
 
     def __init__(self, message: str, *, constraint: str) -> None:

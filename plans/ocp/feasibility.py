@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plans.ocp import hybrid
 from plans.ocp.errors import InfeasibleError, SolverError
 from plans.ocp.prediction import ModalPrediction
 from plans.ocp.problem import OCPProblem
@@ -173,6 +174,8 @@ def shortest_reach(problem: OCPProblem, floor: int | None = None) -> tuple[Probe
     """
     if floor is None:
         floor = max(1, int(np.ceil(jerk_limited_time(problem) / problem.dt - 1e-9)) - 1)
+        if problem.hybrid:
+            floor = max(floor, hybrid.delay_samples(problem) + 1)
     try:
         return shortest(lambda n: reach(problem, n), lambda p: reach_gap(problem, p),
                         floor, problem.max_intervals)

@@ -22,7 +22,7 @@ from plans.ocp.prediction import ModalPrediction
 from plans.ocp.problem import OCPProblem
 from plans.ocp.program import Outcome
 from plans.ocp.result import SolveReport
-from plans.ocp.transcription import EtaBound, add_slosh_cost, motion_program
+from plans.ocp.transcription import EtaBound, add_slosh_cost, motion_of, motion_program
 
 FloatArray = NDArray[np.float64]
 
@@ -43,8 +43,9 @@ def solve_slosh(problem: OCPProblem, n_intervals: int,
     result = program.solve()
     details = {"n_intervals": n_intervals, "problem_size": layout.n_vars}
     if result.outcome is Outcome.OPTIMAL:
-        return result.x[layout.a], SolveReport("clarabel", result.status, result.iterations,
-                                               result.solve_time, result.objective, details)
+        report = SolveReport("clarabel", result.status, result.iterations, result.solve_time,
+                             result.objective, details)
+        return motion_of(problem, layout, result.x), report
     reachable = reach_gap(problem, reach(problem, n_intervals)) <= 0
     if reachable and problem.eta_max is not None:
         calm = min_peak(problem, n_intervals, prediction)
@@ -52,7 +53,7 @@ def solve_slosh(problem: OCPProblem, n_intervals: int,
             _, calm_layout = motion_program(problem, n_intervals, prediction=prediction,
                                             eta=EtaBound.PEAK)
             details["fallback"] = f"min-peak LP (the slosh QP ended {result.status})"
-            a = calm.result.x[calm_layout.a]
+            a = motion_of(problem, calm_layout, calm.result.x)
             return a, SolveReport("clarabel", calm.result.status,
                                   result.iterations + calm.result.iterations,
                                   result.solve_time + calm.result.solve_time, float("nan"),

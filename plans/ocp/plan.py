@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from plans.ocp.fixed_time import solve_slosh
-from plans.ocp.hybrid import solve_hybrid
 from plans.ocp.mixing import solve_mixing
 from plans.ocp.problem import Goal, OCPProblem
 from plans.ocp.result import to_recipe
@@ -17,9 +16,7 @@ def plan(problem: OCPProblem, name: str | None = None) -> Recipe:
     Raises InfeasibleError (naming the constraint) or SolverError; never returns a recipe
     that breaks a constraint.
     """
-    if problem.hybrid == "zv":
-        acc, report = solve_hybrid(problem)
-    elif problem.goal is Goal.TIME:
+    if problem.goal is Goal.TIME:
         acc, report = solve_time_optimal(problem)
     elif problem.goal is Goal.MIXING:
         acc, report = solve_mixing(problem)

@@ -6,7 +6,7 @@ model's FOH discretisation assumes the same), so every map here is exact, not an
 - modes: ξ_{k+1} = Φ ξ_k + G0 a_k + G1 a_{k+1} (`plans.models.modal_filter.foh_matrices`);
 - velocity: v_{k+1} = v_k + dt/2·(a_k + a_{k+1}) (the trapezoid rule is exact for linear a);
 - position: s_{k+1} = s_k + dt/2·(v_k + v_{k+1}) + dt²/12·(a_k − a_{k+1}) (trapezoid plus its
-  cubic correction), the same rules `plans.recipe.check_limits` applies.
+  cubic correction), the same rules `plans.recipe.integrate` and `check_limits` apply.
 
 The modal state is scaled so the optimisers see numbers near one: for mode n,
 ξ = [gain_n·x_n, gain_n·ẋ_n/ω_n]/η_ref, so η/η_ref = Σ_n ξ_{2n} and
@@ -89,23 +89,20 @@ class ModalPrediction:
         return states
 
 
-def integrate(acc: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
-    """Velocity (m/s) and position (m) from rest for piecewise-linear `acc` (m/s²), exactly.
-
-    The last axis is time; leading axes are a batch.
-    """
-    a = np.asarray(acc, dtype=np.float64)
-    zero = np.zeros((*a.shape[:-1], 1))
-    v = np.concatenate([zero, np.cumsum(0.5 * dt * (a[..., 1:] + a[..., :-1]), axis=-1)], axis=-1)
-    steps = 0.5 * dt * (v[..., 1:] + v[..., :-1]) + dt**2 / 12 * (a[..., :-1] - a[..., 1:])
-    s = np.concatenate([zero, np.cumsum(steps, axis=-1)], axis=-1)
-    return v, s
-
-
 def terminal_map(n_samples: int, dt: float) -> FloatArray:
-    """The 2×n matrix taking the accelerations (m/s²) to the terminal [v_N (m/s), s_N (m)]."""
-    v, s = integrate(np.eye(n_samples), dt)
-    return np.vstack([v[:, -1], s[:, -1]])
+    """The 2×n matrix taking the accelerations (m/s²) to the terminal [v_N (m/s), s_N (m)].
+
+    With a linear between samples, v(T) = ∫a dt and s(T) = ∫(T − t)·a(t) dt. Sample j's hat
+    function weighs dt in v and dt·(T − t_j) in s; the half hats at the ends weigh dt/2 in v and
+    T·dt/2 − dt²/6 (start) or dt²/6 (end) in s.
+    """
+    duration = (n_samples - 1) * dt
+    v_weights = np.full(n_samples, dt)
+    v_weights[[0, -1]] = dt / 2
+    s_weights = dt * (duration - np.arange(n_samples) * dt)
+    s_weights[0] = duration * dt / 2 - dt**2 / 6
+    s_weights[-1] = dt**2 / 6
+    return np.vstack([v_weights, s_weights])
 
 
 def hit_endpoints(acc: FloatArray, dt: float, distance: float) -> FloatArray:

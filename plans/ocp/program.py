@@ -88,6 +88,9 @@ class ConvexProgram:
         settings.verbose = False
         settings.max_iter = max_iter
         settings.time_limit = time_limit
+        # QDLDL, the single-threaded sparse LDLᵀ: the default's supernodal pick is up to five
+        # times slower on the hybrid programs' long-range coupling, and no faster elsewhere.
+        settings.direct_solve_method = "qdldl"
         start = time.perf_counter()
         solver = clarabel.DefaultSolver(sp.triu(hessian, format="csc"), gradient, constraints,
                                         rhs, cones, settings)

@@ -15,10 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import JsonValue, ValidationError
 
+from plans.ocp import hybrid
 from plans.ocp.errors import SolverError
-from plans.ocp.prediction import ModalPrediction, hit_endpoints, integrate
+from plans.ocp.prediction import ModalPrediction, hit_endpoints
 from plans.ocp.problem import OCPProblem
-from plans.recipe import Recipe
+from plans.recipe import Recipe, integrate
 
 FloatArray = NDArray[np.float64]
 
@@ -92,7 +93,7 @@ def to_recipe(problem: OCPProblem, acc: FloatArray, report: SolveReport,
     """
     dt = problem.dt
     a = hit_endpoints(acc, dt, problem.distance)
-    v, s = integrate(a, dt)
+    s, v = integrate(a, dt)
     # The ends are already exact to rounding (~1e-17); state them exactly, as rest and the goal.
     v[-1], s[-1] = 0.0, problem.distance
     predicted = predict_eta(problem, a)
@@ -119,6 +120,7 @@ def to_recipe(problem: OCPProblem, acc: FloatArray, report: SolveReport,
         "predicted_eta_residual": predicted.residual,
         "duration_s": duration,
         **report.details,
+        **(hybrid.describe(problem, len(a) - 1) if problem.hybrid else {}),
     }
     label = name or f"ocp-{problem.goal}-{round(duration * 1000)}ms"
     try:

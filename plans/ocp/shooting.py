@@ -18,10 +18,10 @@ from numpy.typing import NDArray
 
 from plans.ocp.dynamics import ShootingDynamics
 from plans.ocp.errors import SolverError
-from plans.ocp.prediction import integrate
 from plans.ocp.problem import OCPProblem
 from plans.ocp.result import SolveReport
 from plans.ocp.transcription import LIMIT_MARGIN
+from plans.recipe import integrate
 
 FloatArray = NDArray[np.float64]
 
@@ -87,7 +87,7 @@ class MultipleShooting:
 
     def initial_guess(self, acc: FloatArray) -> FloatArray:
         """The decision vector of the motion `acc` (m/s²): its kinematics and simulated states."""
-        v, s = integrate(acc, self.problem.dt)
+        s, v = integrate(acc, self.problem.dt)
         states = self.dynamics.rollout(acc)
         tail = self.dynamics.rollout(np.zeros(self.problem.settle_samples + 1), states[-1])[1:]
         return np.concatenate([acc, v, s, states.ravel(), tail.ravel()])

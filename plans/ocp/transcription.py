@@ -1,7 +1,8 @@
 """The rest-to-rest motion as a sparse convex program on the sample grid.
 
 Variables, in this order: accelerations a_0…a_N (m/s²), velocities v_0…v_N (m/s), positions
-s_0…s_N (m), then (with a model) the scaled modal states ξ_0…ξ_N (`prediction`) and (for the
+s_0…s_N (m), then (with a model) the scaled modal states ξ_0…ξ_N (`prediction`), (for a hybrid
+problem) the inner motion's accelerations before the shaper (`plans.ocp.hybrid`), and (for the
 min-peak problem) one peak bound t = max|η|/η_ref. Keeping v, s and ξ as variables tied by the
 exact one-step relations keeps every constraint row short, so the KKT system stays sparse and an
 interior-point solve costs about O(N) instead of O(N³) for a dense η = M·a.
@@ -18,6 +19,8 @@ from enum import Enum
 import numpy as np
 import scipy.sparse as sp
 
+from plans.ocp import hybrid
+from plans.ocp.errors import InfeasibleError
 from plans.ocp.prediction import ModalPrediction
 from plans.ocp.problem import OCPProblem
 from plans.ocp.program import ConvexProgram
@@ -44,6 +47,8 @@ class Layout:
     n_intervals: int
     n_state: int
     with_peak: bool
+    n_inner: int = 0
+    """Samples of the inner (unshaped) motion of a hybrid problem; 0 without one."""
 
     @property
     def n_samples(self) -> int:
@@ -73,14 +78,19 @@ class Layout:
         return slice(stop - self.n_state, stop)
 
     @property
+    def inner(self) -> slice:
+        """The inner motion's accelerations (hybrid problems)."""
+        return slice(self.xi.stop, self.xi.stop + self.n_inner)
+
+    @property
     def peak(self) -> int:
         if not self.with_peak:
             raise ValueError("this layout has no peak variable")
-        return self.xi.stop
+        return self.inner.stop
 
     @property
     def n_vars(self) -> int:
-        return self.xi.stop + int(self.with_peak)
+        return self.inner.stop + int(self.with_peak)
 
 
 def place(block: sp.spmatrix, columns: slice | int, n_vars: int) -> sp.csr_matrix:
@@ -127,10 +137,19 @@ def motion_program(problem: OCPProblem, n_intervals: int, *,
     can reach). The modal states are present only with a `prediction`.
     """
     n_state = prediction.n_state if prediction is not None else 0
-    layout = Layout(n_intervals, n_state, eta is EtaBound.PEAK)
+    n_inner = n_intervals + 1 - hybrid.delay_samples(problem) if problem.hybrid else 0
+    if problem.hybrid and n_inner < 3:
+        raise InfeasibleError(
+            f"duration: {n_intervals * problem.dt:g} s is shorter than the ZV delay "
+            f"{hybrid.delay_samples(problem) * problem.dt:g} s plus two samples",
+            constraint="duration")
+    layout = Layout(n_intervals, n_state, eta is EtaBound.PEAK, n_inner)
     n, nv, dt = layout.n_samples, layout.n_vars, problem.dt
     lim, keep = problem.limits, 1.0 - LIMIT_MARGIN
     program = ConvexProgram(nv)
+    if n_inner:
+        program.equal(place(sp.identity(n), layout.a, nv)
+                      - place(hybrid.shaping_matrix(problem, n_inner), layout.inner, nv), 0.0)
 
     for index in (layout.a.start, layout.a.stop - 1, layout.v.start, layout.s.start,
                   layout.v.stop - 1):
@@ -166,6 +185,17 @@ def motion_program(problem: OCPProblem, n_intervals: int, *,
         program.at_most(eta_rows - peak, 0.0)
         program.at_most(-eta_rows - peak, 0.0)
     return program, layout
+
+
+def motion_of(problem: OCPProblem, layout: Layout, x: np.ndarray) -> np.ndarray:
+    """The accelerations (m/s²) the robot runs, from a solution `x`.
+
+    For a hybrid problem they are made by applying the shaper to the inner motion, which is
+    the same motion (S·a_inner) up to the solver's tolerance.
+    """
+    if layout.n_inner:
+        return hybrid.shaped(problem, x[layout.inner])
+    return x[layout.a]
 
 
 def _add_dynamics(program: ConvexProgram, layout: Layout, prediction: ModalPrediction) -> None:
