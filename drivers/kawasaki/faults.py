@@ -55,3 +55,39 @@ class PoseMismatchError(KawasakiError):
 
 class KinematicsError(KawasakiError):
     """A target pose is out of reach or too close to a singularity."""
+
+
+class StreamFault(KawasakiError):  # noqa: N818 - a family name; the leaves end in Error
+    """Why an RT stream stopped before its last sample. The samples after it were never sent."""
+
+
+class LinkLostError(StreamFault):
+    """The RTC link to the controller failed mid-stream."""
+
+
+class RtcSwitchOffError(StreamFault):
+    """The controller's RTC switch dropped (hold, E-stop, error, or the program ended)."""
+
+    def __init__(self, message: str, error_code: int = 0) -> None:
+        super().__init__(message)
+        self.error_code = error_code  # the controller's error code at the drop, 0 for none
+
+
+class ControllerFaultError(StreamFault):
+    """The controller reported an error code mid-stream."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+class StepLimitError(StreamFault):
+    """A setpoint would move further in one cycle than the per-cycle limit allows."""
+
+    def __init__(self, index: int, message: str) -> None:
+        super().__init__(message)
+        self.index = index
+
+
+class StreamStoppedError(StreamFault):
+    """The stream was stopped on request (operator abort, daemon shutdown)."""

@@ -1,0 +1,259 @@
+"""The RT stream over real loopback sockets against the emulator: tracking, faults, limits, seq."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator, Iterator
+
+import numpy as np
+import pytest
+
+from drivers.kawasaki.emulator import Emulator, EmulatorConfig, EmulatorError
+from drivers.kawasaki.faults import (
+    LinkLostError,
+    NotReadyError,
+    PoseMismatchError,
+    RecipeRejectedError,
+    RtcSwitchOffError,
+    StepLimitError,
+)
+from drivers.kawasaki.kinematics import HOME_JOINTS
+from drivers.kawasaki.krnx import RtcInfo
+from drivers.kawasaki.krnx_emulator import EmulatorKrnx
+from drivers.kawasaki.pose import Pose
+from drivers.kawasaki.robot import Robot, RobotConfig
+from drivers.kawasaki.streamer import Feedback, StepLimits, Streamer, StreamStatus
+from plans.recipe import Limits
+from tests.kawasaki_helpers import cycloid, joint_plan
+
+AXIS = np.array([0.0, 1.0, 0.0])
+
+
+@pytest.fixture
+def emulator() -> Iterator[Emulator]:
+    with Emulator(EmulatorConfig(drift_ppm=100)) as emu:
+        yield emu
+
+
+@pytest.fixture
+async def robot(emulator: Emulator) -> AsyncIterator[Robot]:
+    async with Robot.for_emulator(emulator) as r:
+        yield r
+
+
+@pytest.fixture
+def krnx(emulator: Emulator) -> Iterator[EmulatorKrnx]:
+    k = EmulatorKrnx(*emulator.rtc_address)
+    k.open()
+    yield k
+    k.close()
+
+
+def start_rtc(krnx: EmulatorKrnx) -> np.ndarray:
+    """The activation sequence of the KRNX driver; returns the joints RTC is relative to."""
+    krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=1, interpolation=1))
+    krnx.set_rtc_comp_mask(0, 0b111111)
+    krnx.old_comp_clear(0)
+    krnx.execute(0, "rb_rtc1")
+    deadline = time.monotonic() + 2
+    while not krnx.get_rtc_switch(0):
+        assert time.monotonic() < deadline, "RTC switch never came on"
+        time.sleep(0.002)
+    return np.array(krnx.get_cur_motion_data_ex(0).ang_ref)
+
+
+async def test_full_recipe_is_streamed_and_tracked(robot: Robot, emulator: Emulator) -> None:
+    recipe = cycloid(0.05, 0.4)
+    start = await robot.pose()
+    motion: list[tuple[int, Pose]] = []
+    emulator.add_motion_listener(lambda t_ns, pose: motion.append((t_ns, pose)))
+    feedback: list[Feedback] = []
+    async with robot.run(recipe, start) as trial:
+        async for fb in trial:
+            feedback.append(fb)
+    result = trial.result
+    assert result is not None and result.completed and result.fault is None
+    assert result.samples_sent == result.samples_total == recipe.n_samples
+    assert list(result.seqs) == list(range(recipe.n_samples))
+    received = emulator.received_samples()
+    assert [r.seq for r in received] == list(result.seqs)
+    assert np.all(np.diff(result.send_times_ns) > 0)
+    assert emulator.rtc_start_pose().distance_to(start) < 1e-6
+    # the commanded end is start + D·axis; the servo has converged onto it (tracking lag ≪ 1 s)
+    target = start.translated(0.05 * AXIS)
+    emulator.model.servo.position[:] = emulator.model.commanded  # not timing: settle instantly
+    assert Pose.from_krnx(emulator.model.arm.forward(emulator.model.commanded).to_krnx()) \
+        .distance_to(target) < 1e-5
+    assert not emulator.model.rtc_switch  # RTC STOP after completion
+    # tracking: the servo's actual positions move monotonically along +y and lag the targets
+    ys = np.array([p.y for _, p in motion])
+    assert ys.max() <= start.y + 0.05 + 1e-4 and np.all(np.diff(ys) >= -1e-6)
+    assert feedback[-1].sent == recipe.n_samples
+
+
+async def test_recipe_is_refused_before_anything_moves(robot: Robot, emulator: Emulator) -> None:
+    recipe = cycloid(0.05, 0.4)
+    strict = robot.config.model_copy(update={"limits": Limits(a_max=1.0)})
+    robot.config = strict
+    with pytest.raises(RecipeRejectedError, match="a_max = 1"):
+        async for _ in robot.run(recipe, await robot.pose()):
+            pass
+    assert emulator.received_samples() == [] and not emulator.model.rtc_switch
+
+
+async def test_start_pose_mismatch_is_refused(robot: Robot, emulator: Emulator) -> None:
+    elsewhere = (await robot.pose()).translated([0.0, 0.0, 0.01])
+    with pytest.raises(PoseMismatchError, match=r"10\.00 mm"):
+        await robot.run(cycloid(0.05, 0.4), elsewhere).wait()
+    assert emulator.received_samples() == []
+
+
+async def test_estop_refuses_a_trial_with_an_instruction(robot: Robot,
+                                                         emulator: Emulator) -> None:
+    emulator.press_estop()
+    with pytest.raises(NotReadyError, match="release the emergency stop"):
+        await robot.run(cycloid(0.05, 0.4), await robot.pose()).wait()
+
+
+async def test_link_drop_mid_motion_stops_the_stream(robot: Robot, emulator: Emulator) -> None:
+    recipe = cycloid(0.05, 0.6)
+    async with robot.run(recipe, await robot.pose()) as trial:
+        async for fb in trial:
+            if fb.sent >= 40 and not emulator.rtc_server.link_drops:  # type: ignore[union-attr]
+                emulator.drop_link()
+    result = trial.result
+    assert result is not None and result.status is StreamStatus.ABORTED
+    assert isinstance(result.fault, LinkLostError) and "nothing more was sent" in result.reason
+    dropped_at = emulator.rtc_server.link_drops[0]  # type: ignore[union-attr]
+    received = emulator.received_samples()
+    assert all(r.t_ns <= dropped_at for r in received)
+    # at most the sample of the cycle in progress was sent after the drop
+    assert int(np.sum(result.send_times_ns > dropped_at)) <= robot.config.buffer_depth
+    assert 40 <= result.samples_sent < recipe.n_samples
+
+
+async def test_estop_then_rtc_switch_drop_then_abort(robot: Robot, emulator: Emulator) -> None:
+    recipe = cycloid(0.05, 0.6)
+    async with robot.run(recipe, await robot.pose()) as trial:
+        async for fb in trial:
+            if fb.sent >= 40 and not emulator.model.estop:
+                emulator.press_estop()
+                pressed_at = time.monotonic_ns()
+    result = trial.result
+    assert result is not None and not result.completed
+    assert isinstance(result.fault, RtcSwitchOffError)
+    assert result.fault.error_code == EmulatorError.EMERGENCY_STOP
+    assert "6100" in result.reason
+    assert int(np.sum(result.send_times_ns > pressed_at)) <= robot.config.buffer_depth
+    status = await robot.command.status()
+    assert status.estop and not status.rtc and status.held
+
+
+async def test_controller_error_mid_motion_aborts(robot: Robot, emulator: Emulator) -> None:
+    async with robot.run(cycloid(0.05, 0.6), await robot.pose()) as trial:
+        async for fb in trial:
+            if fb.sent >= 20 and not emulator.model.error_code:
+                emulator.inject_error(4321)
+    assert trial.result is not None and isinstance(trial.result.fault, RtcSwitchOffError)
+    assert trial.result.fault.error_code == 4321
+    await robot.reset()
+    assert (await robot.command.status()).error_code == 0
+
+
+async def test_stalled_controller_is_a_link_fault(robot: Robot, emulator: Emulator) -> None:
+    async with robot.run(cycloid(0.05, 0.6), await robot.pose()) as trial:
+        async for fb in trial:
+            if fb.sent >= 20 and not emulator._stalled.is_set():
+                emulator.stall()
+    emulator.stall(False)
+    assert trial.result is not None and isinstance(trial.result.fault, LinkLostError)
+    assert "KRNX_E_RT_TIMEOUT" in trial.result.reason
+
+
+def test_out_of_limit_step_is_refused_before_it_is_sent(krnx: EmulatorKrnx,
+                                                        emulator: Emulator) -> None:
+    base = start_rtc(krnx)
+    comps = np.zeros((30, 6))
+    comps[:, 0] = np.arange(30) * 0.001  # 1 mrad per cycle on J1 …
+    comps[20:, 0] += 0.05  # … then a 50 mrad jump at sample 20
+    result = Streamer(krnx, joint_plan(base, comps)).run()
+    assert isinstance(result.fault, StepLimitError) and result.fault.index == 20
+    assert "JT1" in str(result.fault) and "was not sent" in str(result.fault)
+    received = emulator.received_samples()
+    assert [r.seq for r in received] == list(range(20))
+    assert received[-1].comp[0] == pytest.approx(comps[19, 0], abs=1e-7)
+
+
+def test_cartesian_step_limit_is_checked_too(krnx: EmulatorKrnx, emulator: Emulator) -> None:
+    base = start_rtc(krnx)
+    comps = np.zeros((10, 6))
+    comps[5:, 1] = 0.019  # under the joint limit (0.02 rad), but the tool moves ~7.6 mm
+    limits = StepLimits(joint=0.02, cartesian=0.005)
+    result = Streamer(krnx, joint_plan(base, comps), step_limits=limits).run()
+    assert isinstance(result.fault, StepLimitError) and result.fault.index == 5
+    assert "mm in one cycle" in str(result.fault)
+    assert len(emulator.received_samples()) == 5
+
+
+def test_controller_side_limit_status_bits(emulator: Emulator) -> None:
+    """A sample over the controller's own limit (bypassing the client's prime check) is
+    refused by the emulator with status bits, an error and an RTC switch drop."""
+    k = EmulatorKrnx(*emulator.rtc_address)
+    k.open()
+    start_rtc(k)
+    k._comp_limit = [1.0] * 6  # the client-side prime check is out of the way
+    k.prime_rtc_comp_data(0, [0.1, 0, 0, 0, 0, 0])  # 0.1 rad > comp_step_limit 0.03
+    k.send_rtc_comp_data(0)
+    deadline = time.monotonic() + 2
+    while k.get_rtc_switch(0):
+        assert time.monotonic() < deadline
+        time.sleep(0.002)
+    assert k.get_cur_error_info(0) == EmulatorError.RTC_COMP_LIMIT
+    assert emulator.model.status_bits == 0x1  # STEP on JT1
+    k.close()
+
+
+def test_sequence_numbers_wrap_at_16_bits(krnx: EmulatorKrnx, emulator: Emulator) -> None:
+    base = start_rtc(krnx)
+    comps = np.zeros((12, 6))
+    comps[:, 0] = np.arange(12) * 1e-4
+    result = Streamer(krnx, joint_plan(base, comps), first_seq=65530).run()
+    expected = [65530, 65531, 65532, 65533, 65534, 65535, 0, 1, 2, 3, 4, 5]
+    assert result.status is StreamStatus.COMPLETED and list(result.seqs) == expected
+    assert [r.seq for r in emulator.received_samples()] == expected
+
+
+def test_buffer_pacing_keeps_a_deeper_fifo_filled(krnx: EmulatorKrnx,
+                                                  emulator: Emulator) -> None:
+    base = start_rtc(krnx)
+    krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=4, interpolation=1))
+    comps = np.zeros((60, 6))
+    comps[:, 0] = np.arange(60) * 1e-4
+    lengths: list[int] = []
+    result = Streamer(krnx, joint_plan(base, comps), depth=4,
+                      on_feedback=lambda fb: lengths.append(fb.buffer_length)).run()
+    assert result.status is StreamStatus.COMPLETED and result.samples_sent == 60
+    assert max(lengths) <= 4 + 2  # depth plus at most one burst in flight
+    assert max(lengths) >= 2  # the FIFO was really kept ahead, not fed one by one
+
+
+async def test_consecutive_trials_chain_end_to_start(robot: Robot, emulator: Emulator) -> None:
+    first = await robot.pose()
+    result = await robot.run(cycloid(0.03, 0.3), first).wait()
+    assert result.completed
+    target = first.translated(0.03 * AXIS)
+    async with asyncio.timeout(3):  # the servo settles onto the commanded end (tracking lag)
+        while (second_start := await robot.pose()).distance_to(target) > 1e-5:
+            await asyncio.sleep(0.01)
+    back = await robot.run(cycloid(0.03, 0.3).mirrored(), second_start).wait()
+    assert back.completed
+
+
+async def test_robot_config_validates_its_axis() -> None:
+    with pytest.raises(ValueError, match="unit vector"):
+        Robot(None, None, RobotConfig(axis=(1.0, 1.0, 0.0)))  # type: ignore[arg-type]
+
+
+def test_home_joints_are_the_emulator_default() -> None:
+    assert EmulatorConfig().home_joints == HOME_JOINTS
