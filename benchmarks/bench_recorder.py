@@ -6,7 +6,8 @@ Frames are pre-rendered (a distinct set, cycled) so the benchmark measures the r
 the renderer.
 
 1. Real time, lz4 (the contract): drops, the writer thread's and the process's CPU share, the
-   event-loop cost of a call, MB/s, lz4's compression ratio, flush latency, queue high water.
+   event-loop cost of a call and its wake-up lateness (baseline: the same loop feeding nothing),
+   MB/s, lz4's compression ratio, flush latency, queue high water.
 2. As fast as possible, the writer's own path (serialise, compress, write, flush every 100 ms of
    data) with lz4 and with zstd, the baseline ARCHITECTURE.md rejects: real-time factor each.
 3. Real time, zstd: what that baseline does to the queue when it is used for a whole trial.
@@ -30,7 +31,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType
 
 from drivers.twin.render import Droplets, LightProfile, Meniscus, RenderSpec, render_frame
-from labd.recorder import Recorder, RecordingStats
+from labd.recorder import Recorder, RecordingStats, TrialRecording
 from labd.recorder.mcap_file import OpeningRecords, TrialFile
 from labd.recorder.topics import Feedback, ModelEta, Setpoint, SurfaceEta
 from labd.recorder.trial import DEFAULT_QUEUE_BYTES
@@ -39,6 +40,7 @@ FPS = 180.0
 TICK_HZ = 250.0
 REALTIME_S = 20.0
 ZSTD_REALTIME_S = 10.0
+BASELINE_S = 5.0
 THROUGHPUT_FRAMES = 720  # 4 s of frames, with their share of JSON messages
 DISTINCT_FRAMES = 24  # more than one chunk's worth, so no chunk holds two identical frames
 FRAMES_PER_CHUNK = 18  # 100 ms at 180 fps: the flush cadence
@@ -78,16 +80,34 @@ class PacedRun:
     finish_s: float
 
 
-async def paced_run(recorder: Recorder, frames: list[np.ndarray], duration_s: float) -> PacedRun:
-    """Feed every topic at its rate against the monotonic clock, as the scheduler will."""
-    recording = recorder.open_trial("bench", 1, "realtime", recipe_json=json.dumps({"n": 1}),
-                                    config={"bench": True}, calibration=None)
+class Unrecorded:
+    """The baseline for the loop's timing: the same calls, recording nothing."""
+
+    def image(self, t_ns: int, frame_id: int, image: np.ndarray) -> bool:
+        return True
+
+    def eta(self, t_ns: int, surface: dict[str, object]) -> bool:
+        return True
+
+    def setpoint(self, t_ns: int, setpoint: dict[str, object]) -> bool:
+        return True
+
+    def feedback(self, t_ns: int, feedback: dict[str, object]) -> bool:
+        return True
+
+    def model_eta(self, t_ns: int, predictions: dict[str, object]) -> bool:
+        return True
+
+
+async def pace(sink: TrialRecording | Unrecorded, frames: list[np.ndarray],
+               duration_s: float) -> tuple[list[float], list[float]]:
+    """Feed every topic at its rate against the monotonic clock, as the scheduler will;
+    returns the image() call times (µs) and how late each wake-up was (ms)."""
     n_frames, n_ticks = int(duration_s * FPS), int(duration_s * TICK_HZ)
     frame_period, tick_period = 1e9 / FPS, 1e9 / TICK_HZ
     frame_k = tick_k = 0
     frame_call_us: list[float] = []
     lateness_ms: list[float] = []
-    cpu0, loop0 = time.process_time(), time.thread_time()
     start = time.monotonic_ns()
     while frame_k < n_frames or tick_k < n_ticks:
         next_frame = start + int(frame_k * frame_period) if frame_k < n_frames else None
@@ -101,21 +121,30 @@ async def paced_run(recorder: Recorder, frames: list[np.ndarray], duration_s: fl
         while frame_k < n_frames and start + int(frame_k * frame_period) <= now:
             t = start + int(frame_k * frame_period)
             before = time.perf_counter_ns()
-            recording.image(t, frame_k, frames[frame_k % len(frames)])
+            sink.image(t, frame_k, frames[frame_k % len(frames)])
             frame_call_us.append((time.perf_counter_ns() - before) / 1e3)
-            recording.eta(t, surface(frame_k))
+            sink.eta(t, surface(frame_k))
             frame_k += 1
         while tick_k < n_ticks and start + int(tick_k * tick_period) <= now:
             t = start + int(tick_k * tick_period)
-            recording.setpoint(t, setpoint(tick_k))
-            recording.feedback(t, feedback(tick_k))
-            recording.model_eta(t, {"analytic": -1e-5 * tick_k, "enhanced": -1.1e-5 * tick_k})
+            sink.setpoint(t, setpoint(tick_k))
+            sink.feedback(t, feedback(tick_k))
+            sink.model_eta(t, {"analytic": -1e-5 * tick_k, "enhanced": -1.1e-5 * tick_k})
             tick_k += 1
+    return frame_call_us, lateness_ms
+
+
+async def paced_run(recorder: Recorder, frames: list[np.ndarray], duration_s: float) -> PacedRun:
+    """One trial recorded in real time, closed, and its frames counted in the file."""
+    recording = recorder.open_trial("bench", 1, "realtime", recipe_json=json.dumps({"n": 1}),
+                                    config={"bench": True}, calibration=None)
+    cpu0, loop0 = time.process_time(), time.thread_time()
+    start = time.monotonic_ns()
+    frame_call_us, lateness_ms = await pace(recording, frames, duration_s)
     fed = time.monotonic_ns()
     path = await asyncio.wrap_future(recording.finish({"bench": True}, "completed"))
     done = time.monotonic_ns()
-    wall_s = (done - start) / 1e9
-    run = PacedRun(stats=recording.stats(), wall_s=wall_s,
+    run = PacedRun(stats=recording.stats(), wall_s=(done - start) / 1e9,
                    process_cpu_s=time.process_time() - cpu0, loop_cpu_s=time.thread_time() - loop0,
                    frame_call_us=frame_call_us, lateness_ms=lateness_ms,
                    frames_in_file=count_frames(path), finish_s=(done - fed) / 1e9)
@@ -185,7 +214,8 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def report_paced(name: str, run: PacedRun, duration_s: float) -> None:
+def report_paced(name: str, run: PacedRun, duration_s: float,
+                 baseline_lateness_ms: list[float]) -> None:
     s = run.stats
     frames_offered = int(duration_s * FPS)
     frame_period_us = 1e6 / FPS
@@ -202,9 +232,9 @@ def report_paced(name: str, run: PacedRun, duration_s: float) -> None:
           f" event-loop thread {100 * run.loop_cpu_s / run.wall_s:4.1f} %")
     print(f"  loop cost of image()    median {statistics.median(run.frame_call_us):.1f} µs, "
           f"p99 {call_p99:.1f} µs = {call_p99 / frame_period_us:.4f}× the frame period")
-    print(f"  loop lateness           p99 {percentile(run.lateness_ms, 99):.2f} ms, "
-          f"max {max(run.lateness_ms):.2f} ms (vs the 4 ms tick: "
-          f"{percentile(run.lateness_ms, 99) / 4:.2f}×)")
+    late_p99, base_p99 = percentile(run.lateness_ms, 99), percentile(baseline_lateness_ms, 99)
+    print(f"  loop wake-up lateness   p99 {late_p99:.2f} ms, max {max(run.lateness_ms):.2f} ms; "
+          f"without a recorder p99 {base_p99:.2f} ms ({late_p99 / base_p99:.2f}×)")
     print(f"  written                 {s.file_bytes / 1e6 / run.wall_s:6.1f} MB/s to disk, "
           f"{s.payload_bytes / 1e6 / run.wall_s:6.1f} MB/s of messages; compression ratio "
           f"{s.payload_bytes / s.file_bytes:.3f}")
@@ -225,8 +255,11 @@ def main() -> int:
         print(f"pre-rendered {len(frames)} frames {frames[0].shape[1]}×{frames[0].shape[0]} "
               f"(mean {np.mean(frames[0]):.0f} DN) in {time.perf_counter() - t:.1f} s")
 
+        _, baseline_lateness = asyncio.run(pace(Unrecorded(), frames, BASELINE_S))
+        print(f"[loop alone, {BASELINE_S:.0f} s, no recorder] wake-up lateness p99 "
+              f"{percentile(baseline_lateness, 99):.2f} ms (the baseline below)")
         lz4_run = asyncio.run(paced_run(Recorder(directory), frames, REALTIME_S))
-        report_paced("lz4, real time", lz4_run, REALTIME_S)
+        report_paced("lz4, real time", lz4_run, REALTIME_S, baseline_lateness)
 
         lz4 = writer_throughput(directory, frames, CompressionType.LZ4)
         zstd = writer_throughput(directory, frames, CompressionType.ZSTD)
@@ -240,10 +273,12 @@ def main() -> int:
 
         zstd_run = asyncio.run(paced_run(Recorder(directory, compression=CompressionType.ZSTD),
                                          frames, ZSTD_REALTIME_S))
-        report_paced("zstd baseline, real time", zstd_run, ZSTD_REALTIME_S)
-        lz4_share = lz4_run.stats.writer_cpu_s / lz4_run.wall_s
-        zstd_share = zstd_run.stats.writer_cpu_s / zstd_run.wall_s
-        print(f"  writer CPU, lz4 / zstd  {lz4_share / zstd_share:.2f}×")
+        report_paced("zstd baseline, real time", zstd_run, ZSTD_REALTIME_S, baseline_lateness)
+        def cpu_per_data_s(run: PacedRun) -> float:
+            return run.stats.writer_cpu_s / (run.stats.written["/camera/image"] / FPS)
+
+        print(f"  writer core-s per s of data, lz4 / zstd  "
+              f"{cpu_per_data_s(lz4_run) / cpu_per_data_s(zstd_run):.2f}×")
         print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end "
               f"(at the start {load_at_start:.1f}): figures are from a shared machine")
         return 0
