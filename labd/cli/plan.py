@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from labd.config import load_settings
-from plans import profiles
+from plans import ocp, profiles
 from plans.models import MSDModel
 from plans.recipe import Limits, Recipe, json_schema
 from plans.shaping import SHAPERS, for_modes, peaks, shape, time_scaled
@@ -32,6 +32,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     sub = group.add_subparsers(dest="plan_command", required=True, metavar="ACTION")
     configure_profile(sub.add_parser("profile", help="a standard profile, optionally shaped"))
     configure_schema(sub.add_parser("schema", help="print the recipe JSON Schema"))
+    configure_optimal(sub.add_parser("optimal", help="optimal control on the sloshing model"))
 
 
 # ---- shared by every planner --------------------------------------------------------------
@@ -219,4 +220,61 @@ def schema_command(args: argparse.Namespace) -> int:
     else:
         args.output.write_text(text + "\n")
         print(f"wrote {args.output}")
+    return 0
+
+
+# ---- labd plan optimal --------------------------------------------------------------------
+
+def configure_optimal(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--goal", required=True, choices=[g.value for g in ocp.Goal],
+                        help="time: shortest move; slosh: least slosh in --duration; mixing: "
+                             "most surface motion in --duration")
+    parser.add_argument("--distance", type=float, default=0.6, help="net displacement (m)")
+    parser.add_argument("--duration", type=float,
+                        help="motion time (s), required for slosh and mixing; with --hybrid "
+                             "the total including the shaper's delay")
+    parser.add_argument("--eta-max", type=float, default=0.005,
+                        help="|η| limit over the motion and the settle window (m)")
+    parser.add_argument("--no-eta-limit", action="store_true",
+                        help="drop the |η| limit (goals time and slosh)")
+    parser.add_argument("--settle", type=float, default=1.0,
+                        help="window after the motion where |η| ≤ eta-max must hold (s)")
+    parser.add_argument("--hybrid", choices=["zv"],
+                        help="optimise through a ZV shaper of the first mode (seed §4.4)")
+    parser.add_argument("--weights", metavar="ETA,RATE,JERK",
+                        help="weights of the slosh cost J (default 1,0.1,0.001)")
+    parser.add_argument("--name", help="recipe name (default: from the goal and duration)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("-o", "--output", type=Path, help="write the recipe JSON here")
+    add_limit_options(parser)
+    parser.set_defaults(handler=optimal_command)
+
+
+def optimal_command(args: argparse.Namespace) -> int:
+    model = load_settings(args.config).msd_model()
+    weights = {}
+    if args.weights:
+        try:
+            weights = dict(zip(("eta", "eta_rate", "jerk"),
+                               (float(x) for x in args.weights.split(",")), strict=True))
+        except ValueError:
+            raise ValueError(f"--weights must be three numbers ETA,RATE,JERK, got "
+                             f"{args.weights!r}") from None
+    try:
+        problem = ocp.OCPProblem(
+            goal=args.goal, distance=args.distance, duration=args.duration,
+            eta_max=None if args.no_eta_limit else args.eta_max, settle=args.settle,
+            hybrid=args.hybrid, weights=weights, limits=limits_from_args(args), model=model)
+    except ValidationError as exc:
+        raise ValueError(f"invalid optimal-control request: {concise(exc)}") from None
+    recipe = ocp.plan(problem, name=args.name)
+    summary = summarize(recipe, model)
+    summary["solver"] = {key: recipe.meta[key] for key in
+                         ("solver", "status", "iterations", "solve_time_s", "objective")}
+    print_summary(summary, as_json=args.json)
+    if not args.json:
+        solver = summary["solver"]
+        print(f"  {solver['solver']}: {solver['status']}, {solver['iterations']} iterations, "
+              f"{solver['solve_time_s']:.3f} s, objective {solver['objective']:.6g}")
+    save_if_asked(recipe, args.output)
     return 0
