@@ -17,13 +17,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from plans.ocp import OCPProblem, plan
+from plans.ocp import Goal, OCPProblem, plan
 from plans.ocp.baseline import SEED_INITIAL_DURATION, BaselineResult, seed_baseline
 from plans.ocp.feasibility import jerk_limited_time
 from plans.ocp.result import mixing_rate, slosh_cost
 from plans.recipe import Recipe
 
-BASELINE_CAP_S = 45.0
+BASELINE_CAP_S = 40.0
 BASELINE_MAX_ITER = 3000
 SEED_TIME_OPTIMAL_S = 1.33
 """Seed §4.3: time-optimal planning cut the move "from 2 s to 1.33 s"."""
@@ -109,7 +109,7 @@ def main() -> None:
     start = time.perf_counter()
     mixed = plan(mixing)
     mixing_s = time.perf_counter() - start
-    calm = plan(mixing.model_copy(update={"goal": "slosh"}))
+    calm = plan(mixing.model_copy(update={"goal": Goal.SLOSH}))
     calm_rate = mixing_rate(mixing, np.asarray(calm.arrays[2]))
     print(f"\nMixing, T = 2.0 s: mean (η̇/ω₁η_ref)² = {mixed.meta['objective']:.3f} "
           f"(convex warm start {mixed.meta['warm_start_rate']:.3f}, slosh-minimising motion "

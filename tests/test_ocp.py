@@ -9,11 +9,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from plans.ocp import InfeasibleError, OCPProblem, plan
+from plans.ocp import Goal, InfeasibleError, OCPProblem, SolverError, plan
 from plans.ocp.feasibility import jerk_limited_time, min_peak, reach, shortest_reach
 from plans.ocp.fixed_time import solve_slosh
 from plans.ocp.prediction import ModalPrediction, hit_endpoints, terminal_map
-from plans.ocp.result import predict_eta, slosh_cost
+from plans.ocp.program import ConvexProgram, Outcome, ProgramResult
+from plans.ocp.result import SolveReport, predict_eta, slosh_cost, to_recipe
 from plans.ocp.time_optimal import shortest_intervals
 from plans.recipe import Recipe, integrate
 
@@ -94,7 +95,7 @@ def test_time_optimal_is_feasible_and_one_sample_shorter_is_not(time_optimal) ->
     assert shorter.value > ETA  # no motion one sample shorter keeps |η| ≤ η_lim
     assert reach(problem, n_star - 1).value >= D  # ... although the limits alone could
     with pytest.raises(InfeasibleError) as info:
-        solve_slosh(problem.model_copy(update={"goal": "slosh"}), n_star - 1)
+        solve_slosh(problem.model_copy(update={"goal": Goal.SLOSH}), n_star - 1)
     assert info.value.constraint == "eta_max"
     assert recipe.meta["min_peak_one_sample_shorter_m"] == pytest.approx(shorter.value)
 
@@ -141,7 +142,7 @@ def test_fixed_time_slosh_is_feasible_and_no_worse_than_another_feasible_motion(
     assert recipe.meta["objective"] == pytest.approx(slosh_cost(problem, a), rel=1e-6)
     # The min-peak LP's motion is feasible for the same problem, so it cannot cost less.
     other = min_peak(problem, problem.n_intervals)
-    other_a = hit_endpoints(other.result.x[: problem.n_intervals + 1], problem.dt, D)
+    other_a = hit_endpoints(other.acc, problem.dt, D)
     assert predict_eta(problem, other_a).peak <= ETA * (1 + 1e-6)
     assert slosh_cost(problem, a) < slosh_cost(problem, other_a)
 
@@ -211,3 +212,43 @@ def test_duration_is_accepted_exactly_on_the_grid(samples: int, fraction: float)
     assert on_grid.n_intervals == samples
     with pytest.raises(ValidationError, match="multiple of dt"):
         OCPProblem(goal="slosh", duration=(samples + fraction) * 0.004)
+
+
+def failing_quadratic_solves(monkeypatch: pytest.MonkeyPatch, *, also_linear: bool) -> None:
+    """Make Clarabel 'stall' on QPs (and, optionally, on LPs too)."""
+    real_solve = ConvexProgram.solve
+
+    def solve(self: ConvexProgram, **kwargs) -> ProgramResult:
+        if self.quadratic or also_linear:
+            return ProgramResult(Outcome.FAILED, "InsufficientProgress", np.zeros(self.n),
+                                 float("nan"), 200, 0.0)
+        return real_solve(self, **kwargs)
+
+    monkeypatch.setattr(ConvexProgram, "solve", solve)
+
+
+def test_a_stalled_qp_falls_back_to_the_feasible_min_peak_motion(monkeypatch) -> None:
+    failing_quadratic_solves(monkeypatch, also_linear=False)
+    problem = OCPProblem(goal="slosh", duration=1.4)
+    recipe = plan(problem)
+    assert_satisfies_everything(problem, recipe)
+    assert "min-peak LP" in recipe.meta["fallback"]
+    assert recipe.meta["objective"] == pytest.approx(recipe.meta["slosh_cost"])
+
+
+def test_solver_failure_is_an_error_not_a_recipe(monkeypatch) -> None:
+    failing_quadratic_solves(monkeypatch, also_linear=True)
+    with pytest.raises(SolverError, match="InsufficientProgress"):
+        plan(OCPProblem(goal="slosh", duration=1.4))
+
+
+def test_a_motion_that_breaks_eta_max_is_never_emitted() -> None:
+    problem = OCPProblem(goal="slosh", duration=1.0)
+    t = np.arange(251) * problem.dt
+    cycloid = 2 * np.pi * D / 1.0**2 * np.sin(2 * np.pi * t / 1.0)
+    report = SolveReport("test", "Solved", 0, 0.0, 0.0)
+    with pytest.raises(SolverError, match=r"exceeds eta_max = 0.005 m; no recipe emitted"):
+        to_recipe(problem, cycloid, report)
+    unlimited = OCPProblem(goal="slosh", duration=1.0, eta_max=None)
+    with pytest.raises(SolverError, match="fails the recipe check"):
+        to_recipe(unlimited, 2 * cycloid, report)  # 7.5 m/s² > a_max

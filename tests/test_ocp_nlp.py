@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plans.ocp import InfeasibleError, OCPProblem, plan
+from plans.ocp import Goal, InfeasibleError, OCPProblem, SolverError, plan
 from plans.ocp.baseline import seed_baseline
 from plans.ocp.dynamics import ShootingDynamics, msd_readouts, msd_rhs
 from plans.ocp.feasibility import min_peak, prediction_for
@@ -13,7 +13,7 @@ from plans.ocp.fixed_time import solve_slosh
 from plans.ocp.hybrid import first_mode_zv
 from plans.ocp.mixing import resonant_pass
 from plans.ocp.result import mixing_rate, slosh_cost
-from plans.ocp.shooting import solve_slosh_shooting
+from plans.ocp.shooting import MultipleShooting, slosh_objective, solve_slosh_shooting
 from plans.ocp.time_optimal import shortest_intervals
 from tests.test_ocp import assert_satisfies_everything
 
@@ -74,7 +74,8 @@ def test_mixing_is_feasible_and_shakes_far_more_than_slosh_minimisation() -> Non
     assert rate == pytest.approx(mixing_rate(problem, np.asarray(recipe.arrays[2])), rel=1e-9)
     warm, _ = resonant_pass(problem)
     assert rate >= mixing_rate(problem, warm) > 0
-    calm, _ = solve_slosh(problem.model_copy(update={"goal": "slosh"}), problem.n_intervals)
+    calm, _ = solve_slosh(problem.model_copy(update={"goal": Goal.SLOSH}),
+                          problem.n_intervals)
     assert rate > 10 * mixing_rate(problem, calm)
     # The liquid is driven to the bound: the peak sits at eta_max.
     assert recipe.meta["predicted_eta_peak"] == pytest.approx(problem.eta_max, rel=1e-3)
@@ -143,3 +144,10 @@ def test_seed_baseline_time_goal_keeps_t_as_a_variable() -> None:
     result = seed_baseline(problem, max_iter=8, initial_duration=0.6)
     assert result.h == pytest.approx(result.duration / 150)
     assert result.duration > 0 and result.iterations <= 8
+
+
+def test_ipopt_that_stops_early_is_an_error(slosh_problem: OCPProblem) -> None:
+    nlp = MultipleShooting(slosh_problem, slosh_problem.n_intervals,
+                           ShootingDynamics.exact_msd(prediction_for(slosh_problem)))
+    with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
+        nlp.solve(slosh_objective(nlp), cycloid(slosh_problem), solver_name="test", max_iter=2)

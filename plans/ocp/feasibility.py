@@ -21,21 +21,26 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from plans.ocp import hybrid
-from plans.ocp.errors import InfeasibleError, SolverError
+from plans.ocp.errors import InfeasibleError, PlanningError, SolverError
 from plans.ocp.prediction import ModalPrediction
 from plans.ocp.problem import OCPProblem
 from plans.ocp.program import Outcome, ProgramResult
-from plans.ocp.transcription import LIMIT_MARGIN, EtaBound, motion_program
+from plans.ocp.transcription import LIMIT_MARGIN, EtaBound, motion_of, motion_program
+
+FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
 class Probe:
-    """One answered question: the value found at `n_intervals`, and the solve behind it."""
+    """One answered question: the value found at `n_intervals`, the motion that attains it
+    (accelerations, m/s²) and the solve behind it."""
 
     n_intervals: int
     value: float
+    acc: FloatArray
     result: ProgramResult
 
 
@@ -47,7 +52,7 @@ def prediction_for(problem: OCPProblem) -> ModalPrediction:
 def _checked(result: ProgramResult, what: str) -> ProgramResult:
     if result.outcome is not Outcome.OPTIMAL:
         raise SolverError(f"Clarabel could not solve the {what} program: status "
-                            f"{result.status} after {result.iterations} iterations")
+                          f"{result.status} after {result.iterations} iterations")
     return result
 
 
@@ -59,7 +64,7 @@ def reach(problem: OCPProblem, n_intervals: int) -> Probe:
     gradient[layout.s.stop - 1] = -1.0
     program.minimise_linear(gradient)
     result = _checked(program.solve(), "reach")
-    return Probe(n_intervals, -result.objective, result)
+    return Probe(n_intervals, -result.objective, motion_of(problem, layout, result.x), result)
 
 
 def min_peak(problem: OCPProblem, n_intervals: int,
@@ -75,7 +80,8 @@ def min_peak(problem: OCPProblem, n_intervals: int,
     gradient[layout.peak] = 1.0
     program.minimise_linear(gradient)
     result = _checked(program.solve(), "min-peak")
-    return Probe(n_intervals, result.objective * prediction.eta_ref, result)
+    return Probe(n_intervals, result.objective * prediction.eta_ref,
+                 motion_of(problem, layout, result.x), result)
 
 
 def reach_gap(problem: OCPProblem, probe: Probe) -> float:
@@ -201,8 +207,12 @@ def shortest_calm(problem: OCPProblem, floor: int,
             constraint="eta_max") from None
 
 
-def diagnose(problem: OCPProblem, n_intervals: int) -> InfeasibleError:
-    """Explain why a move of the problem's distance in `n_intervals` is infeasible."""
+def diagnose(problem: OCPProblem, n_intervals: int) -> PlanningError:
+    """Explain why a move of the problem's distance in `n_intervals` is infeasible.
+
+    The answer comes from the always-feasible probes, not from the solver's certificate; if the
+    probes find the move feasible after all, the solver is at fault and a SolverError says so.
+    """
     duration = n_intervals * problem.dt
     far = reach(problem, n_intervals)
     if reach_gap(problem, far) > 0:
@@ -215,7 +225,9 @@ def diagnose(problem: OCPProblem, n_intervals: int) -> InfeasibleError:
             f"{best.n_intervals * problem.dt:g} s", constraint="limits")
     prediction = prediction_for(problem)
     calm = min_peak(problem, n_intervals, prediction)
-    assert problem.eta_max is not None
+    if problem.eta_max is None or calm_gap(problem, calm) <= 0:
+        return SolverError(f"Clarabel reported a move in duration = {duration:g} s infeasible, "
+                           "but the reach and min-peak programs find one; no recipe emitted")
     best, _ = shortest_calm(problem, n_intervals, prediction)
     return InfeasibleError(
         f"eta_max = {problem.eta_max * 1e3:g} mm is too small for duration = {duration:g} s: "

@@ -21,7 +21,7 @@ from plans.ocp.feasibility import (
 from plans.ocp.prediction import ModalPrediction
 from plans.ocp.problem import OCPProblem
 from plans.ocp.program import Outcome
-from plans.ocp.result import SolveReport
+from plans.ocp.result import SolveReport, slosh_cost
 from plans.ocp.transcription import EtaBound, add_slosh_cost, motion_of, motion_program
 
 FloatArray = NDArray[np.float64]
@@ -50,15 +50,12 @@ def solve_slosh(problem: OCPProblem, n_intervals: int,
     if reachable and problem.eta_max is not None:
         calm = min_peak(problem, n_intervals, prediction)
         if calm_gap(problem, calm) <= 0:
-            _, calm_layout = motion_program(problem, n_intervals, prediction=prediction,
-                                            eta=EtaBound.PEAK)
             details["fallback"] = f"min-peak LP (the slosh QP ended {result.status})"
-            a = motion_of(problem, calm_layout, calm.result.x)
-            return a, SolveReport("clarabel", calm.result.status,
-                                  result.iterations + calm.result.iterations,
-                                  result.solve_time + calm.result.solve_time, float("nan"),
-                                  details)
+            return calm.acc, SolveReport("clarabel", calm.result.status,
+                                         result.iterations + calm.result.iterations,
+                                         result.solve_time + calm.result.solve_time,
+                                         slosh_cost(problem, calm.acc), details)
     if result.outcome is Outcome.INFEASIBLE:
         raise diagnose(problem, n_intervals)
     raise SolverError(f"Clarabel stopped on the slosh QP with status {result.status} after "
-                        f"{result.iterations} iterations; no recipe emitted")
+                      f"{result.iterations} iterations; no recipe emitted")

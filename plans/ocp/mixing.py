@@ -49,7 +49,7 @@ def resonant_pass(problem: OCPProblem) -> tuple[FloatArray, SolveReport]:
         raise diagnose(problem, n)
     if result.outcome is not Outcome.OPTIMAL:
         raise SolverError(f"Clarabel stopped on the mixing warm start with status "
-                          f"{result.status}; no recipe emitted")
+                      f"{result.status}; no recipe emitted")
     return result.x[layout.a], SolveReport("clarabel", result.status, result.iterations,
                                            result.solve_time, result.objective)
 

@@ -128,4 +128,4 @@ def to_recipe(problem: OCPProblem, acc: FloatArray, report: SolveReport,
                                   limits=problem.limits)
     except ValidationError as exc:
         raise SolverError(f"{report.solver} returned a motion that fails the recipe check, "
-                            f"no recipe emitted: {exc.errors()[0]['msg']}") from exc
+                          f"no recipe emitted: {exc.errors()[0]['msg']}") from exc
