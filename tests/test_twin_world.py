@@ -11,7 +11,7 @@ import pytest
 from drivers.kawasaki.emulator.emulator import Emulator
 from drivers.kawasaki.pose import Pose
 from drivers.twin.liquid import LiquidTruth, LiquidTwin
-from drivers.twin.world import TwinWorld
+from drivers.twin.world import TickClock, TwinWorld
 from plans.models import EXAMPLE_TANK, MSDModel
 
 TRUTH = LiquidTruth(MSDModel(tank=EXAMPLE_TANK))
@@ -58,3 +58,46 @@ def test_the_emulator_servo_feeds_the_world_at_rest() -> None:
     assert len(world.liquid._positions) == 7  # ticks arrived through the listener
     assert world.last_s_m == 0.0
     assert world.eta_at(time.monotonic_ns()) == 0.0  # a robot at rest leaves the liquid at rest
+
+
+def test_tick_clock_puts_late_and_bursty_ticks_back_on_schedule() -> None:
+    rng = np.random.default_rng(5)
+    cycle_ns, start = 4_000_000, 50_000_000_000
+    schedule = start + cycle_ns * np.arange(2000) * (1 + 30e-6)  # a 30 ppm fast controller
+    latency = rng.exponential(150_000, schedule.size)
+    latency[::97] = 0.0  # now and then a tick wakes up on time
+    stalls = slice(700, 720)  # 80 ms stalled, then the ticks catch up in a burst
+    stamps = schedule + latency
+    stamps[stalls] = schedule[stalls.stop] + np.arange(20) * 20_000
+    clock = TickClock(cycle_ns * 1e-9)
+    scheduled = np.array([clock.scheduled(round(t)) for t in stamps])
+    assert np.max(np.abs(scheduled[300:] - schedule[300:])) < 100_000  # within 0.1 ms
+
+
+def test_tick_clock_starts_over_after_a_long_stall() -> None:
+    clock = TickClock(0.004)
+    for k in range(10):
+        clock.scheduled(1_000_000_000 + k * 4_000_000)
+    restart = 1_000_000_000 + 10 * 4_000_000 + 2_000_000_000  # 2 s without ticks
+    assert clock.scheduled(restart) == restart
+    assert clock.scheduled(restart + 4_000_000) == restart + 4_000_000
+
+
+def test_liquid_state_depends_on_the_samples_not_on_when_they_arrive() -> None:
+    on_time, late = LiquidTwin(TRUTH), LiquidTwin(TRUTH)
+    t0 = 2_000_000_000
+    times = [t0 + k * 4_000_000 for k in range(400)]
+    positions = [cycloid(k * 0.004) for k in range(400)]
+    frames = [t0 + round(k * 1e9 / 180) for k in range(280)]
+    for t, s in zip(times, positions, strict=True):
+        on_time.add_motion(t, s)
+        on_time.eta_at(t)
+    # The late twin is asked far ahead of its data (it must predict), then gets all the data.
+    late.add_motion(times[0], positions[0])
+    predicted = [late.eta_at(t) for t in frames[:20]]
+    for t, s in zip(times[1:], positions[1:], strict=True):
+        late.add_motion(t, s)
+    assert all(math.isfinite(p) for p in predicted)
+    for k in range(60):  # asked at times on no common grid with what either was asked before
+        later = times[-1] + 7_777_777 * k
+        assert late.eta_at(later) == on_time.eta_at(later)

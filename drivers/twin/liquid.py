@@ -163,6 +163,7 @@ class LiquidTwin:
         self._state = truth.zero_state()
         self._t_ns: int | None = None
         self._delay_ns = round(truth.config.delay_s * 1e9)
+        self._step_ns = max(1, round(truth.config.max_step_s * 1e9))
 
     def add_motion(self, t_ns: int, s_m: float) -> None:
         """One position sample of the flask (m) at host monotonic time `t_ns` (ns)."""
@@ -188,14 +189,30 @@ class LiquidTwin:
         return centre, 2.0 * float(curvature)
 
     def eta_at(self, t_ns: int) -> float:
-        """True η (m) at host monotonic time `t_ns`. Times before the last query return the
-        state at the last query (the liquid cannot be rewound)."""
+        """True η (m) at host monotonic time `t_ns`.
+
+        The liquid's state is committed only as far as the motion is known (the last acceleration
+        estimate plus the delay), so it is a function of the motion samples alone, whenever they
+        arrive. Beyond that horizon the answer is a prediction with the last acceleration held.
+        Times before the committed state return that state (the liquid cannot be rewound).
+        """
         with self._lock:
             if self._t_ns is None:
                 self._t_ns = t_ns
+            known = t_ns if not self._acc else min(t_ns, self._acc[-1][0] + self._delay_ns)
+            # Commit whole steps only: a fixed step grid keeps the committed state independent
+            # of when it was asked for.
+            commit_to = self._t_ns + (known - self._t_ns) // self._step_ns * self._step_ns
+            if commit_to > self._t_ns:
+                self._state = self._integrate(self._state, self._t_ns, commit_to)
+                self._t_ns = commit_to
+                # Keep only the estimates the next step can still need.
+                while len(self._acc) > 2 and self._acc[1][0] <= commit_to - self._delay_ns:
+                    self._acc.popleft()
+            state = self._state
             if t_ns > self._t_ns:
-                self._advance(t_ns)
-            return float(self.truth.eta(self._state))
+                state = self._integrate(state, self._t_ns, t_ns)
+            return float(self.truth.eta(state))
 
     def _acc_at(self, t_ns: int) -> float:
         """The delayed acceleration a(t − τ), linear between estimates, held after the last."""
@@ -210,17 +227,11 @@ class LiquidTwin:
                 return a0 + (a1 - a0) * (target - t0) / (t1 - t0)
         return acc[-1][1]
 
-    def _advance(self, t_ns: int) -> None:
-        step_ns = round(self.truth.config.max_step_s * 1e9)
-        t = self._t_ns
-        assert t is not None
-        a_prev = self._acc_at(t)
-        while t < t_ns:
-            t_next = min(t + step_ns, t_ns)
+    def _integrate(self, state: FloatArray, start_ns: int, end_ns: int) -> FloatArray:
+        t, a_prev = start_ns, self._acc_at(start_ns)
+        while t < end_ns:
+            t_next = min(t + self._step_ns, end_ns)
             a_next = self._acc_at(t_next)
-            self._state = self.truth.step(self._state, a_prev, a_next, (t_next - t) * 1e-9)
+            state = self.truth.step(state, a_prev, a_next, (t_next - t) * 1e-9)
             t, a_prev = t_next, a_next
-        self._t_ns = t
-        # Keep only the estimates the next step can still need.
-        while len(self._acc) > 2 and self._acc[1][0] <= t - self._delay_ns:
-            self._acc.popleft()
+        return state

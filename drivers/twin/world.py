@@ -7,10 +7,17 @@
 The pose is projected on the flask axis to s(t) = (p(t) − p₀)·u, p₀ being the first pose seen
 (the liquid only feels accelerations, so the origin does not matter). The actual pose, not the
 setpoint, is what moves the liquid, so the servo's tracking lag reaches the truth too.
+
+The emulator's servo advances one fixed cycle per tick, but a tick's timestamp is when its thread
+woke up, late by anything from microseconds to tens of milliseconds on a loaded machine, and late
+ticks then come in a burst. Differentiating positions on those stamps twice would invent huge
+accelerations, so `TickClock` puts each tick back on its schedule: tick k at t₀ + k·cycle, with
+t₀ the lower envelope of the recent stamps (a tick is never early).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -27,26 +34,63 @@ class HasPosition(Protocol):
     def position(self) -> NDArray[np.float64]: ...
 
 
-class TwinWorld:
-    """Liquid truth following a moving flask whose axis is the unit vector `axis` (base frame)."""
+class TickClock:
+    """The scheduled time (ns) of each tick of a clock with period `cycle_s` (s), from wake-up
+    stamps that are late by a varying amount.
 
-    def __init__(self, truth: LiquidTruth, axis: Sequence[float], *, window: int = 7) -> None:
+    The schedule's origin is the lowest stamp − k·cycle over the last `window` ticks, which
+    follows a slow drift of the ticking clock. A stamp more than `restart_s` behind its schedule
+    means the ticking restarted (the emulator stalled and reset its schedule): the clock starts
+    over from it.
+    """
+
+    def __init__(self, cycle_s: float, *, window: int = 250, restart_s: float = 0.25) -> None:
+        if not cycle_s > 0:
+            raise ValueError(f"cycle_s must be a positive period in s, got {cycle_s}")
+        self.cycle_ns = cycle_s * 1e9
+        self.restart_ns = restart_s * 1e9
+        self._offsets: deque[float] = deque(maxlen=window)
+        self._count = 0
+
+    def scheduled(self, stamp_ns: int) -> int:
+        """The scheduled time (ns) of the tick stamped `stamp_ns`, the next in sequence."""
+        offset = stamp_ns - self._count * self.cycle_ns
+        if self._offsets and offset - min(self._offsets) > self.restart_ns:
+            self._offsets.clear()
+            self._count = 0
+            offset = float(stamp_ns)
+        self._offsets.append(offset)
+        scheduled = min(self._offsets) + self._count * self.cycle_ns
+        self._count += 1
+        return round(scheduled)
+
+
+class TwinWorld:
+    """Liquid truth following a moving flask whose axis is the unit vector `axis` (base frame),
+    sampled by a controller ticking every `cycle_s` (s)."""
+
+    def __init__(self, truth: LiquidTruth, axis: Sequence[float], *, cycle_s: float = 0.004,
+                 window: int = 7) -> None:
         direction = np.asarray(axis, dtype=np.float64).reshape(-1)
         norm = float(np.linalg.norm(direction))
         if direction.shape != (3,) or not np.isfinite(norm) or norm == 0.0:
             raise ValueError(f"axis must be a non-zero 3-vector, got {tuple(axis)!r}")
         self.axis = direction / norm
         self.liquid = LiquidTwin(truth, window=window)
+        self.ticks = TickClock(cycle_s)
         self._origin: NDArray[np.float64] | None = None
         self.last_s_m = 0.0
+        self.last_t_ns: int | None = None
 
     def on_motion(self, t_ns: int, pose: HasPosition) -> None:
-        """The emulator's motion listener: the flask's actual pose at host monotonic `t_ns`."""
+        """The emulator's motion listener: the flask's actual pose at one tick, stamped with host
+        monotonic `t_ns` when the tick ran."""
         position = np.asarray(pose.position, dtype=np.float64)
         if self._origin is None:
             self._origin = position
         self.last_s_m = float((position - self._origin) @ self.axis)
-        self.liquid.add_motion(t_ns, self.last_s_m)
+        self.last_t_ns = self.ticks.scheduled(t_ns)
+        self.liquid.add_motion(self.last_t_ns, self.last_s_m)
 
     def eta_at(self, t_ns: int) -> float:
         """The true wall height η (m) at host monotonic `t_ns` (for the synthetic camera)."""
