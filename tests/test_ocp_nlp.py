@@ -61,7 +61,7 @@ def test_an_ode_model_integrated_by_rk4_plans_the_same_motion(slosh_problem, qp_
     rk4_states = ode.rollout(qp_optimum[0])
     exact_states = prediction.predict(qp_optimum[0])
     assert np.max(np.abs(rk4_states - exact_states)) < 1e-5  # RK4 at ω·dt ≤ 0.24
-    acc, report = solve_slosh_shooting(slosh_problem, ode, qp_optimum[0])
+    acc, report = solve_slosh_shooting(slosh_problem, ode)  # warm start: the convex QP
     assert report.objective == pytest.approx(qp_optimum[1], rel=1e-5)
     np.testing.assert_allclose(acc, qp_optimum[0], atol=5e-3)
 

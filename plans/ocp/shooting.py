@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from plans.ocp.dynamics import ShootingDynamics
 from plans.ocp.errors import SolverError
+from plans.ocp.fixed_time import solve_slosh
 from plans.ocp.problem import OCPProblem
 from plans.ocp.result import SolveReport
 from plans.ocp.transcription import LIMIT_MARGIN
@@ -131,10 +132,16 @@ def slosh_objective(nlp: MultipleShooting) -> ca.MX:
 
 
 def solve_slosh_shooting(problem: OCPProblem, dynamics: ShootingDynamics,
-                         warm_acc: FloatArray, *, expand: bool = True,
+                         warm_acc: FloatArray | None = None, *, expand: bool = True,
                          objective: Callable[[MultipleShooting], ca.MX] = slosh_objective,
                          ) -> tuple[FloatArray, SolveReport]:
-    """Fixed-time slosh minimisation for any dynamics, warm-started from `warm_acc` (m/s²)."""
+    """Fixed-time slosh minimisation (or another `objective`) for any dynamics.
+
+    The warm start `warm_acc` (m/s²) defaults to the convex QP's optimum on the linear MSD model,
+    the seed's two passes: a feasible first answer, then refinement on the model at hand.
+    """
+    if warm_acc is None:
+        warm_acc, _ = solve_slosh(problem, problem.n_intervals)
     nlp = MultipleShooting(problem, problem.n_intervals, dynamics)
     return nlp.solve(objective(nlp), warm_acc, solver_name="ipopt (multiple shooting)",
                      expand=expand)

@@ -77,7 +77,6 @@ def solve_time_optimal(problem: OCPProblem) -> tuple[FloatArray, SolveReport]:
         "n_intervals": best.n_intervals,
         "kinematic_bound_s": best.n_kinematic * dt,
         "convex_solves": len(probes) + 1,
-        "slosh_cost_qp": final.objective,
         **best.one_sample_shorter(),
         **{k: v for k, v in final.details.items() if k == "fallback"},
     }
