@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
 from test_ids_fakes import RecordedNodeMap
 
 from drivers.ids.config import CameraConfig, Roi, TriggerMode
@@ -100,3 +103,36 @@ def test_latch_probing_finds_sfnc_then_gev_then_nothing() -> None:
     assert gev is not None and gev.command == "GevTimestampControlLatch"
     assert gev.read(gev_nodes) == 800  # 100 ticks of 8 ns
     assert probe_latch(RecordedNodeMap(latch=None)) is None
+
+
+@settings(max_examples=150, deadline=None)
+@given(x=st.integers(0, 2000), y=st.integers(0, 1300), width=st.integers(1, 2100),
+       height=st.integers(1, 1300))
+def test_any_roi_is_applied_exactly_or_refused_untouched(x: int, y: int, width: int,
+                                                         height: int) -> None:
+    nodes = RecordedNodeMap()
+    config = CameraConfig(driver="ids", roi=Roi(x=x, y=y, width=width, height=height),
+                          frame_rate=30.0)
+    try:
+        settings = configure_nodes(nodes, config)
+    except CameraConfigError as exc:
+        assert nodes.log == []
+        assert str(exc).startswith(("roi.x", "roi.y", "roi.width", "roi.height"))
+        return
+    assert settings.roi == config.roi
+    assert (nodes.values["OffsetX"], nodes.values["OffsetY"]) == (x, y)
+    assert x + width <= 1920 and y + height <= 1200
+    assert width % 16 == 0 and height % 2 == 0 and x % 16 == 0 and y % 2 == 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(exposure=st.floats(1e-6, 0.1), rate=st.floats(0.5, 2000))
+def test_camera_config_either_fits_exposure_in_the_frame_period_or_says_so(
+        exposure: float, rate: float) -> None:
+    try:
+        config = CameraConfig(exposure_s=exposure, frame_rate=rate)
+    except ValidationError as exc:
+        assert "exposure_s" in str(exc)
+        assert exposure > 1 / rate
+        return
+    assert config.exposure_s <= 1 / config.frame_rate

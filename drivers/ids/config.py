@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+FrameIds = tuple[Annotated[int, Field(ge=0)], ...]
 
 
 class Roi(BaseModel):
@@ -89,8 +91,8 @@ class SyntheticConfig(BaseModel):
                                   description="device clock reading at start (s)")
     latch_jitter_s: float = Field(default=20e-6, ge=0, le=0.01, allow_inf_nan=False,
                                   description="host-side uncertainty of a timestamp latch (s)")
-    drop_frames: tuple[int, ...] = Field(default=(), description="frame ids never delivered")
-    incomplete_frames: tuple[int, ...] = Field(default=(),
+    drop_frames: FrameIds = Field(default=(), description="frame ids never delivered")
+    incomplete_frames: FrameIds = Field(default=(),
                                                description="frame ids delivered incomplete")
     drop_probability: float = Field(default=0.0, ge=0, lt=1, allow_inf_nan=False,
                                     description="chance that any other frame is lost")

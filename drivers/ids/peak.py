@@ -165,6 +165,7 @@ class IdsPeakDevice:
         for buffer in self._buffers:
             stream.QueueBuffer(buffer)
         self.nodes.set("TLParamsLocked", 1)
+        stream.FlushPendingKillWaits()  # a wake-up left from the last stop must not end this run
         stream.StartAcquisition()
         self.nodes.execute("AcquisitionStart")
         return _IdsStream(self._peak, self._ipl, stream)

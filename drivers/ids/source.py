@@ -96,7 +96,8 @@ class Frame:
 
     `image` has shape (roi.height, roi.width) and dtype uint8. `received_ns` is when the frame
     reached the driver on the host clock (after transfer), for latency figures; `host_time_ns` is
-    when it was exposed.
+    when it was exposed. `underruns` is the driver's own cumulative underrun counter as the
+    producer read it; `drops` is filled in at delivery (`FrameSource.next_frame`).
     """
 
     frame_id: int
