@@ -83,8 +83,9 @@ class SurfaceExtractor:
             self._track = None
             return rejected(method, problem)
         if method == "classic":
-            x, y = classic_edge_points(roi)
-            columns = width
+            x, y = classic_edge_points(roi[:, margin:width - margin])
+            x += margin
+            columns = width - 2 * margin
             covered = np.unique(x).size
             self._rival_source = None
         else:

@@ -49,17 +49,24 @@ def fitted_line(x: FloatArray, y: FloatArray, slope: float, intercept: float,
 
 def least_squares_line(x: FloatArray, y: FloatArray) -> tuple[float, float]:
     """Ordinary least squares y = m·x + b; needs at least two distinct x."""
-    xm, ym = x.mean(), y.mean()
+    xm, ym = float(x.sum()) / x.size, float(y.sum()) / y.size
     dx = x - xm
     sxx = float(dx @ dx)
     if sxx == 0.0:
         raise ValueError("a line fit needs points in at least two columns")
-    slope = float(dx @ (y - ym)) / sxx
-    return slope, float(ym - slope * xm)
+    slope = float(dx @ y) / sxx  # Σdx = 0, so Σdx·(y − ȳ) = Σdx·y
+    return slope, ym - slope * xm
+
+
+def _median(values: FloatArray) -> float:
+    """The (upper) median, by partition: a fraction of np.median's cost on short arrays."""
+    k = values.size // 2
+    return float(np.partition(values, k)[k])
 
 
 _CONSENSUS_TOLERANCE_PX = 2.0
-_MAX_CANDIDATES = 48
+_MAX_CANDIDATES = 24
+_MAX_PROBES = 128  # points each candidate is checked against: a count needs no more
 
 
 def _consensus_line(x: FloatArray, y: FloatArray) -> tuple[float, float]:
@@ -68,7 +75,8 @@ def _consensus_line(x: FloatArray, y: FloatArray) -> tuple[float, float]:
     order = np.argsort(x, kind="stable")
     xs, ys = x[order], y[order]
     half = xs.size // 2
-    first = np.unique(np.linspace(0, half - 1, min(_MAX_CANDIDATES, half)).astype(np.int64))
+    count = min(_MAX_CANDIDATES, half)
+    first = np.arange(count) * (half - 1) // max(count - 1, 1)  # distinct, as count ≤ half
     second = first + half
     run = xs[second] - xs[first]
     usable = run > 0
@@ -77,7 +85,9 @@ def _consensus_line(x: FloatArray, y: FloatArray) -> tuple[float, float]:
     first, second, run = first[usable], second[usable], run[usable]
     slopes = (ys[second] - ys[first]) / run
     intercepts = ys[first] - slopes * xs[first]
-    residual = np.abs(ys[None, :] - (slopes[:, None] * xs[None, :] + intercepts[:, None]))
+    stride = max(xs.size // _MAX_PROBES, 1)
+    px, py = xs[::stride], ys[::stride]
+    residual = np.abs(py[None, :] - (slopes[:, None] * px[None, :] + intercepts[:, None]))
     best = int(np.argmax(np.count_nonzero(residual <= _CONSENSUS_TOLERANCE_PX, axis=1)))
     return float(slopes[best]), float(intercepts[best])
 
@@ -85,17 +95,17 @@ def _consensus_line(x: FloatArray, y: FloatArray) -> tuple[float, float]:
 def robust_line(x: FloatArray, y: FloatArray, clip_sigmas: float = 3.0,
                 max_iterations: int = 8) -> LineFit:
     """Iteratively clipped least squares: start from the consensus line, then refit on the
-    points within `clip_sigmas` robust standard deviations (MAD) of the line until the inlier
-    set settles."""
+    points within `clip_sigmas` robust standard deviations of the line until the inlier set
+    settles. The robust σ is 1.4826 × the median absolute residual (about the line itself,
+    which the previous fit has already centred)."""
     if x.size < 3:
         raise ValueError(f"a robust line fit needs at least 3 points, got {x.size}")
     slope, intercept = _consensus_line(x, y)
     inliers = np.ones(x.size, dtype=bool)
     for _ in range(max_iterations):
-        residual = y - (slope * x + intercept)
-        centred = residual - np.median(residual)
-        scale = max(_MAD_TO_SIGMA * float(np.median(np.abs(centred))), _MIN_SCALE_PX)
-        updated = np.abs(residual) <= clip_sigmas * scale
+        distance = np.abs(y - (slope * x + intercept))
+        scale = max(_MAD_TO_SIGMA * _median(distance), _MIN_SCALE_PX)
+        updated = distance <= clip_sigmas * scale
         if np.count_nonzero(updated) < 3:
             break
         slope, intercept = least_squares_line(x[updated], y[updated])

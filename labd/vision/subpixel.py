@@ -109,33 +109,36 @@ def band_edges(roi: NDArray[np.uint8], line: tuple[float, float], tuning: Subpix
         return EdgePoints(np.empty(0), np.empty(0), columns_sampled=int(inside.size))
 
     offsets = np.arange(-reach, reach + 1)
-    # One gather per column of the bin from a flat view: far cheaper than a 3-D fancy index.
+    # One row of `profile` per edge sample (its band is then contiguous for the row-wise steps
+    # below), gathered once per column of the bin from a flat view of the pixels: far cheaper
+    # than a 3-D fancy index.
     pixels, row_stride = _flat_pixels(roi)
-    index = (predicted * row_stride + starts)[None, :] + (offsets * row_stride)[:, None]
-    profile = np.zeros(index.shape, dtype=np.float32)
+    index = (predicted * row_stride + starts)[:, None] + (offsets * row_stride)[None, :]
     if flat_gain is None:
-        for k in range(tuning.column_bin):
-            profile += pixels[index + k]
+        total = pixels[index].astype(np.uint16)  # a bin of up to 64 × 255 fits in 16 bits
+        for k in range(1, tuning.column_bin):
+            total += pixels[k:][index]
+        profile = total.astype(np.float32)
     else:
-        gains = flat_gain.ravel()
-        gain_index = (predicted * width + starts)[None, :] + (offsets * width)[:, None]
+        gains = flat_gain.reshape(-1)
+        gain_index = (predicted * width + starts)[:, None] + (offsets * width)[None, :]
+        profile = np.zeros(index.shape, dtype=np.float32)
         for k in range(tuning.column_bin):
-            profile += pixels[index + k] * gains[gain_index + k]
-    profile /= tuning.column_bin
+            profile += pixels[k:][index] * gains[k:][gain_index]
+    profile *= 1.0 / tuning.column_bin
 
-    gradient = profile[:-2] - profile[2:]  # gradient[j] sits on band row offsets[j + 1]
-    inner = gradient[1:-1]
-    peak = np.argmax(inner, axis=0) + 1
-    index = np.arange(starts.size)
-    left, centre, right = (gradient[peak + k, index] for k in (-1, 0, 1))
+    gradient = profile[:, :-2] - profile[:, 2:]  # gradient[:, j] sits on band row j + 1
+    n_grad = gradient.shape[1]
+    peak = np.argmax(gradient[:, 1:-1], axis=1) + 1
     row_in_band = peak + 1
-    above = np.clip(row_in_band - _CONTRAST_REACH, 0, offsets.size - 1)
-    below = np.clip(row_in_band + _CONTRAST_REACH, 0, offsets.size - 1)
-    contrast = profile[above, index] - profile[below, index]
-    at_border = (peak == 1) | (peak == inner.shape[0])
-    good = (contrast >= tuning.min_edge_contrast_dn) & ~at_border
-
-    offset = _gaussian_peak_offset(left[good], centre[good], right[good])
+    samples = np.arange(starts.size)
+    above = np.maximum(row_in_band - _CONTRAST_REACH, 0)
+    below = np.minimum(row_in_band + _CONTRAST_REACH, offsets.size - 1)
+    contrast = profile[samples, above] - profile[samples, below]
+    good = ((contrast >= tuning.min_edge_contrast_dn) & (peak > 1) & (peak < n_grad - 2))
+    flat_peak = samples[good] * n_grad + peak[good]
+    grad = gradient.reshape(-1)
+    offset = _gaussian_peak_offset(grad[flat_peak - 1], grad[flat_peak], grad[flat_peak + 1])
     y = predicted[good] + offsets[row_in_band[good]] + offset
     return EdgePoints(centres[good].astype(float), y.astype(float),
                       columns_sampled=int(inside.size))
