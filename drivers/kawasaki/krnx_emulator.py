@@ -6,6 +6,10 @@ reads happen inside the calls (no background thread): every call first drains wh
 
 A closed connection is reported at the next call as KRNX_E_RT_NOTCONNECT; cyclic data older than
 `stale_after` seconds (a stalled controller, a silent link) as KRNX_E_RT_TIMEOUT.
+
+`get_rtc_buffer_length` is the FIFO length of the latest cyclic data plus the samples sent after
+that tick (the emulator shares this host's monotonic clock), so a late state frame never makes
+the streamer overfill the FIFO.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import select
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -52,7 +57,7 @@ STEP_BIT = 0x1  # per-joint status bit of a step over the controller's compensat
 
 class EmulatorKrnx(KrnxApi):
     def __init__(self, host: str, port: int, *, timeout: float = 1.0,
-                 stale_after: float = 0.05) -> None:
+                 stale_after: float = 0.25) -> None:
         if not 0 < port < 65536:
             raise ValueError(f"port = {port} must be in 1…65535")
         if not (timeout > 0 and stale_after > 0):
@@ -70,6 +75,7 @@ class EmulatorKrnx(KrnxApi):
         self._comp_limit = [math.inf] * ARM_AXES
         self._primed: tuple[float, ...] | None = None
         self._last_sent = (0.0,) * ARM_AXES
+        self._send_times: deque[int] = deque(maxlen=64)
 
     # --- connection --------------------------------------------------------------------
 
@@ -167,9 +173,13 @@ class EmulatorKrnx(KrnxApi):
                 self._lost()
                 raise KrnxError("krnx_SendRtcCompData", KrnxCode.E_RT_SEND, str(exc)) from None
             self._last_sent, self._primed = self._primed, None
+            self._send_times.append(time.monotonic_ns())
 
     def get_rtc_buffer_length(self, robot: int) -> int:
-        return self._fresh_state("krnx_GetRtcBufferLength", robot).buffer_length
+        with self._lock:
+            state = self._fresh_state("krnx_GetRtcBufferLength", robot)
+            in_flight = sum(1 for t in self._send_times if t > state.t_ns)
+            return state.buffer_length + in_flight
 
     def get_rtc_switch(self, robot: int) -> bool:
         return self._fresh_state("krnx_GetRtcSwitch", robot).rtc_switch

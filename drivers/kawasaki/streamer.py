@@ -19,6 +19,7 @@ holds the last compensation it received, and the caller holds the program.
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -27,6 +28,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+import structlog
 from numpy.typing import NDArray
 
 from drivers.kawasaki.faults import (
@@ -45,6 +47,7 @@ from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.timing import TimingStats
 
 SEQ_MASK = 0xFFFF
+log = structlog.get_logger(__name__)
 
 
 @dataclass(frozen=True)
@@ -105,7 +108,7 @@ class Streamer:
     def __init__(self, krnx: KrnxApi, plan: StreamPlan, *, depth: int = 1,
                  step_limits: StepLimits = StepLimits(), robot: int = 0, first_seq: int = 0,
                  max_burst: int = 2, drain_cycles: int = 250, spin: float = 0.0003,
-                 switch_interval: float | None = 0.0002,
+                 switch_interval: float | None = 0.0002, realtime_priority: int | None = 50,
                  on_feedback: Callable[[Feedback], None] | None = None) -> None:
         if not 1 <= depth <= 100:
             raise ValueError(f"depth = {depth} must be in 1…100")
@@ -118,6 +121,10 @@ class Streamer:
         self.period_ns = round(plan.dt * 1e9)
         self.spin_ns = round(spin * 1e9)
         self.switch_interval = switch_interval
+        if realtime_priority is not None and not 1 <= realtime_priority <= 99:
+            raise ValueError(f"realtime_priority = {realtime_priority} must be in 1…99")
+        self.realtime_priority = realtime_priority
+        self.realtime = False  # whether SCHED_FIFO was granted to the streaming thread
         self.on_feedback = on_feedback
         self._seq = first_seq
         self._stop = threading.Event()
@@ -162,12 +169,14 @@ class Streamer:
             # longer than a cycle. Shorten it for the duration of the stream.
             sys.setswitchinterval(self.switch_interval)
         fault: StreamFault | None = None
+        previous_policy = self._enter_realtime()
         try:
             self._loop()
         except StreamFault as exc:
             fault = exc
         finally:
             sys.setswitchinterval(previous_interval)
+            self._leave_realtime(previous_policy)
         r = self._record
         self._result = StreamResult(
             status=StreamStatus.COMPLETED if fault is None else StreamStatus.ABORTED,
@@ -176,6 +185,26 @@ class Streamer:
             seqs=np.array(r.seqs, dtype=np.int64),
             timing=TimingStats.from_cycles(np.array(r.starts), np.array(r.deadlines),
                                            self.plan.dt, r.missed))
+
+    def _enter_realtime(self) -> tuple[int, os.sched_param] | None:
+        """SCHED_FIFO for this thread (Linux, CAP_SYS_NICE): the kernel then runs it the moment
+        its sleep ends, ahead of every normal thread. Without the capability, carry on."""
+        if self.realtime_priority is None or not hasattr(os, "sched_setscheduler"):
+            return None
+        previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+        except OSError as exc:
+            log.warning("kawasaki.stream.no_realtime", error=str(exc),
+                        hint="grant CAP_SYS_NICE (systemd: AmbientCapabilities=CAP_SYS_NICE)")
+            return None
+        self.realtime = True
+        return previous
+
+    @staticmethod
+    def _leave_realtime(previous: tuple[int, os.sched_param] | None) -> None:
+        if previous is not None:
+            os.sched_setscheduler(0, *previous)
 
     def _loop(self) -> None:
         plan, r = self.plan, self._record

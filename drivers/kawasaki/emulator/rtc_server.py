@@ -70,6 +70,9 @@ class RtcServer:
         self.address: tuple[str, int] = self._listener.getsockname()[:2]
         self._client: socket.socket | None = None
         self._send_lock = threading.Lock()
+        # held while received frames are applied, and by drop_link: a sample is either applied
+        # (and recorded) before the drop, or discarded with the dropped connection
+        self._receive_lock = threading.Lock()
         self._running = False
         self._refuse = 0
         self._threads: list[threading.Thread] = []
@@ -93,8 +96,9 @@ class RtcServer:
 
     def drop_link(self) -> None:
         """Cut the client's connection now (the cable is pulled)."""
-        self.link_drops.append(self.clock())
-        self._disconnect()
+        with self._receive_lock:
+            self.link_drops.append(self.clock())
+            self._disconnect()
 
     def refuse(self, count: int) -> None:
         self._refuse += count
@@ -149,13 +153,16 @@ class RtcServer:
                 data = client.recv(65536)
                 if not data:
                     break
-                for kind, payload in reader.feed(data):
-                    if kind == COMP_SAMPLE:
-                        self._sample(payload)
-                    elif kind == JSON:
-                        reply = self._request(parse_json(payload))
-                        with self._send_lock:
-                            client.sendall(json_frame(reply))
+                with self._receive_lock:
+                    if self._client is not client:
+                        break  # dropped: what was still in flight never reached the controller
+                    for kind, payload in reader.feed(data):
+                        if kind == COMP_SAMPLE:
+                            self._sample(payload)
+                        elif kind == JSON:
+                            reply = self._request(parse_json(payload))
+                            with self._send_lock:
+                                client.sendall(json_frame(reply))
         except (OSError, ProtocolError):
             pass
         self._disconnect(client)

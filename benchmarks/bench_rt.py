@@ -1,0 +1,200 @@
+"""RT stream timing: a 60 s recipe streamed to the controller emulator, unloaded and under load.
+
+The emulator runs in its own process (as the F60 is its own machine). The streamer runs in a
+thread of this process, as in the daemon. The load is a stand-in for the daemon's heavy work:
+a thread that, at 180 fps, builds a Mono8 ROI frame, runs an OpenCV/NumPy surface extraction on
+it (blur, vertical Sobel, per-column argmax) and writes it, with two JSON messages, to an MCAP
+file with lz4 chunks. Baseline: the same streamer with no load, in the same run.
+
+Targets: |period error| p99 < 0.5 ms, max < 2 ms, 0 missed cycles.
+
+    python benchmarks/bench_rt.py [--seconds 60] [--baseline-seconds 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import tempfile
+import threading
+import time
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import cv2
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from drivers.kawasaki.krnx import RtcInfo
+from drivers.kawasaki.krnx_emulator import EmulatorKrnx
+from drivers.kawasaki.planning import plan_stream
+from drivers.kawasaki.pose import Pose
+from drivers.kawasaki.streamer import Streamer
+from drivers.kawasaki.timing import TimingStats
+from plans.recipe import Recipe
+
+DT = 0.004
+ROI = (256, 1920)  # rows, columns of the camera ROI (Mono8)
+FPS = 180
+
+
+def serve_emulator(pipe: Connection) -> None:
+    """Child process: run the emulator until the parent says stop."""
+    from drivers.kawasaki.emulator import Emulator, EmulatorConfig
+
+    with Emulator(EmulatorConfig(drift_ppm=30)) as emulator:
+        pipe.send(emulator.rtc_address)
+        pipe.recv()
+
+
+def back_and_forth(seconds: float, stroke: float = 0.1, move: float = 1.5) -> Recipe:
+    """Cycloidal strokes forward and back, rest to rest, filling `seconds`."""
+    n = round(move / DT)
+    tau = np.arange(n + 1) / n
+    w = 2 * np.pi
+    s1 = stroke * (tau - np.sin(w * tau) / w)
+    v1 = stroke / move * (1 - np.cos(w * tau))
+    a1 = stroke / move**2 * w * np.sin(w * tau)
+    s, v, a = [np.zeros(1)], [np.zeros(1)], [np.zeros(1)]
+    for k in range(int(seconds // move)):
+        sign = 1.0 if k % 2 == 0 else -1.0
+        base = 0.0 if k % 2 == 0 else stroke
+        s.append(base + sign * s1[1:])
+        v.append(sign * v1[1:])
+        a.append(sign * a1[1:])
+    s_all, v_all, a_all = (np.concatenate(x) for x in (s, v, a))
+    v_all[-1] = a_all[-1] = 0.0
+    return Recipe.from_arrays(f"bench-{seconds:.0f}s", s_all, v_all, a_all, dt=DT)
+
+
+class VisionAndRecordingLoad:
+    """Stand-in for 180 fps vision plus MCAP recording, in one thread."""
+
+    def __init__(self, directory: Path) -> None:
+        self.path = directory / "load.mcap"
+        self.frames = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="load", daemon=True)
+        rng = np.random.default_rng(0)
+        rows = np.arange(ROI[0])[:, None]
+        self._background = (100 + 80 * (rows > ROI[0] // 2)).astype(np.uint8) \
+            + rng.integers(0, 8, size=ROI, dtype=np.uint8)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> int:
+        self._stop.set()
+        self._thread.join()
+        return self.frames
+
+    def _run(self) -> None:
+        with self.path.open("wb") as f:
+            writer = Writer(f, compression=CompressionType.LZ4)
+            writer.start()
+            image = writer.register_channel("/camera/image", "raw", 0)
+            eta = writer.register_channel("/slosh/eta", "json", 0)
+            feedback = writer.register_channel("/robot/feedback", "json", 0)
+            period = 1.0 / FPS
+            next_frame = time.monotonic()
+            while not self._stop.is_set():
+                frame = np.roll(self._background, self.frames % 7, axis=0)
+                blurred = cv2.GaussianBlur(frame, (5, 5), 1.2)
+                gradient = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3)
+                edge = np.argmax(np.abs(gradient), axis=0).astype(np.float64)
+                fit = np.polyfit(np.arange(edge.size), edge, 1)
+                now = time.time_ns()
+                writer.add_message(image, now, frame.tobytes(), now)
+                writer.add_message(eta, now, json.dumps(
+                    {"frame_id": self.frames, "eta_m": float(fit[1]) * 1e-5,
+                     "slope": float(fit[0]), "ok": True}).encode(), now)
+                writer.add_message(feedback, now, json.dumps(
+                    {"pose": {"x": 333.2, "y": float(edge[0]), "z": 275.4}, "buffer_length": 1,
+                     "rtc_switch": True, "error_code": 0}).encode(), now)
+                self.frames += 1
+                next_frame += period
+                delay = next_frame - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    next_frame = time.monotonic()  # cannot keep up: run flat out
+            writer.finish()
+
+
+def stream_once(krnx: EmulatorKrnx, recipe: Recipe) -> tuple[TimingStats, int]:
+    """One RTC session: activate, plan through the emulator's IK, stream, stop."""
+    krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=1, interpolation=1))
+    krnx.set_rtc_comp_mask(0, 0b111111)
+    krnx.old_comp_clear(0)
+    motion = krnx.get_cur_motion_data_ex(0)
+    plan = plan_stream(krnx, recipe, Pose.from_krnx(motion.xyzoat), (0.0, 1.0, 0.0),
+                       motion.ang_ref)
+    krnx.execute(0, "rb_rtc1")
+    while not krnx.get_rtc_switch(0):
+        time.sleep(0.002)
+    before = krnx.latest_state()
+    result = Streamer(krnx, plan).run()
+    after = krnx.latest_state()
+    krnx.kill(0)
+    if result.fault is not None:
+        raise SystemExit(f"stream aborted: {result.fault}")
+    underruns = (after.underruns if after else 0) - (before.underruns if before else 0)
+    return result.timing, underruns
+
+
+def report(name: str, stats: TimingStats, underruns: int, baseline: TimingStats | None) -> None:
+    def ratio(value: float, base: float) -> str:
+        return f"  ({value / base:.2f}× unloaded)" if baseline is not None and base > 0 else ""
+
+    b = baseline or stats
+    ms = 1e3
+    print(f"{name}: {stats.cycles} cycles")
+    print(f"  |period error| p50 {stats.period_error_p50 * ms:.3f} ms"
+          f"{ratio(stats.period_error_p50, b.period_error_p50)}")
+    print(f"  |period error| p99 {stats.period_error_p99 * ms:.3f} ms (target < 0.5)"
+          f"{ratio(stats.period_error_p99, b.period_error_p99)}")
+    print(f"  |period error| max {stats.period_error_max * ms:.3f} ms (target < 2)"
+          f"{ratio(stats.period_error_max, b.period_error_max)}")
+    print(f"  lateness p99 {stats.lateness_p99 * ms:.3f} ms, max {stats.lateness_max * ms:.3f} ms")
+    print(f"  missed cycles {stats.missed_cycles} (target 0); controller FIFO underruns"
+          f" {underruns}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="loaded run length (s)")
+    parser.add_argument("--baseline-seconds", type=float, default=30.0,
+                        help="unloaded run length (s)")
+    args = parser.parse_args()
+    context = mp.get_context("spawn")
+    parent, child = context.Pipe()
+    process = context.Process(target=serve_emulator, args=(child,), daemon=True)
+    process.start()
+    try:
+        host, port = parent.recv()
+        krnx = EmulatorKrnx(host, port)
+        krnx.open()
+        baseline, base_underruns = stream_once(krnx, back_and_forth(args.baseline_seconds))
+        report("unloaded", baseline, base_underruns, None)
+        with tempfile.TemporaryDirectory() as tmp:
+            load = VisionAndRecordingLoad(Path(tmp))
+            load.start()
+            time.sleep(0.5)
+            started = time.monotonic()
+            loaded, loaded_underruns = stream_once(krnx, back_and_forth(args.seconds))
+            frames = load.stop()
+            elapsed = time.monotonic() - started
+            size = load.path.stat().st_size
+        report("under load", loaded, loaded_underruns, baseline)
+        print(f"  load: {frames / elapsed:.0f} frames/s of {ROI[1]}×{ROI[0]} Mono8 through"
+              f" blur+Sobel+fit and MCAP/lz4 ({size / 1e6:.0f} MB written)")
+        krnx.close()
+    finally:
+        parent.send("stop")
+        process.join(timeout=5)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
