@@ -41,6 +41,11 @@ def assert_satisfies_everything(problem: OCPProblem, recipe: Recipe) -> None:
     if problem.eta_max is not None:
         assert np.max(np.abs(eta)) <= problem.eta_max
     assert recipe.meta["predicted_eta_peak"] == pytest.approx(np.max(np.abs(eta)), rel=1e-9)
+    # The energy bound after the settle window holds on a much longer window at rest.
+    longer = problem.model.simulate(np.concatenate([a, np.zeros(8 * problem.settle_samples)]),
+                                    recipe.dt)
+    after = np.abs(longer[recipe.n_samples + problem.settle_samples - 1:])
+    assert np.max(after) <= recipe.meta["predicted_eta_bound_after_settle"] * (1 + 1e-9)
     Recipe.model_validate_json(recipe.to_json())  # the JSON round trip passes validation too
 
 

@@ -45,6 +45,13 @@ class EtaPrediction:
 
     eta: FloatArray
     n_motion: int
+    envelope_after: float
+    """A bound (m) on |η| at every instant after the settle window.
+
+    At rest each mode's energy ω²x² + ẋ² can only decay (its rate is −4ζωẋ²), so
+    |η_n| ≤ gain_n·√(x_n² + ẋ_n²/ω_n²) from the window's end on, and the sum over modes bounds
+    |η| for ever after.
+    """
 
     @property
     def peak(self) -> float:
@@ -60,8 +67,11 @@ class EtaPrediction:
 
 def predict_eta(problem: OCPProblem, acc: FloatArray) -> EtaPrediction:
     """Simulate the problem's model for `acc` (m/s²) followed by the settle window at rest."""
+    model = problem.model
     padded = np.concatenate([acc, np.zeros(problem.settle_samples)])
-    return EtaPrediction(problem.model.simulate(padded, problem.dt), len(acc))
+    eta, state = model.simulate(padded, problem.dt, return_state=True)
+    amplitude = np.hypot(state[:, 0], state[:, 1] / model.omega)
+    return EtaPrediction(eta, len(acc), float(model.eta_gain @ amplitude))
 
 
 def slosh_cost(problem: OCPProblem, acc: FloatArray) -> float:
@@ -118,6 +128,7 @@ def to_recipe(problem: OCPProblem, acc: FloatArray, report: SolveReport,
         "slosh_cost": slosh_cost(problem, a),
         "predicted_eta_peak": predicted.peak,
         "predicted_eta_residual": predicted.residual,
+        "predicted_eta_bound_after_settle": predicted.envelope_after,
         "duration_s": duration,
         **report.details,
         **(hybrid.describe(problem, len(a) - 1) if problem.hybrid else {}),
