@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from drivers.twin.calibration import mixed_profiles, table1
+from drivers.twin.calibration import campaign_profiles, mixed_profiles, table1
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig, LiquidTwin
 from plans.models import EXAMPLE_TANK, MSDModel
 
@@ -148,7 +148,8 @@ def test_bad_truth_config_names_the_field() -> None:
 
 
 def test_default_truth_gives_the_seed_table1_order_of_mismatch() -> None:
-    figures = table1(LiquidTruth(MODEL), MODEL, mixed_profiles(32), DT)
+    figures = {k: mean for k, (mean, _) in table1(LiquidTruth(MODEL), MODEL,
+                                                  mixed_profiles(32), DT).items()}
     print("analytic vs twin (seed Table 1: MAE 1.0 mm, RMSE 1.4 mm, max 4.2 mm, P2P 6.1 %):",
           {k: round(v, 2) for k, v in figures.items()})
     assert 0.7 < figures["mae_mm"] < 1.5
@@ -156,3 +157,12 @@ def test_default_truth_gives_the_seed_table1_order_of_mismatch() -> None:
     assert 2.5 < figures["max_error_mm"] < 6.0
     assert 3.0 < figures["p2p_percent"] < 10.0  # the model overestimates the peaks
     assert figures["rmse_mm"] > figures["mae_mm"]
+
+
+def test_on_the_planning_modules_campaign_recipes_the_mismatch_scales_with_the_slosh() -> None:
+    figures = {k: mean for k, (mean, _) in table1(LiquidTruth(MODEL), MODEL,
+                                                  campaign_profiles(24), DT).items()}
+    # Gentler recipes slosh less, and the errors shrink with them: the seed's MAE is 0.46 of its
+    # mean |η|, and its P2P ratio +6.1 %.
+    assert 0.3 < figures["mae_mm"] / figures["eta_mean_mm"] < 0.8
+    assert 2.0 < figures["p2p_percent"] < 10.0

@@ -4,7 +4,8 @@ The seed validated its MSD model on a mixed set of motions (splines, harmonic, c
 impulsive, optimised ones) cut to 6 s windows, and found MAE 1.0 mm, RMSE 1.4 mm, max error
 4.2 mm and a P2P ratio of +6.1 % (means over trials). `table1` computes the same means for the
 analytic model against `LiquidTruth` on a seeded mixed set, so the truth's defaults can be shown
-to land in that range:
+to land in that range. It also runs on the planning module's random campaign recipes, which are
+gentler (smaller mean |η|); the errors then shrink in proportion:
 
     python -m drivers.twin.calibration [n_profiles]
 """
@@ -19,6 +20,7 @@ from numpy.typing import NDArray
 from drivers.twin.liquid import LiquidTruth
 from plans.metrics import compare
 from plans.models import EXAMPLE_TANK, MSDModel
+from plans.profiles.randomized import random_recipes
 
 FloatArray = NDArray[np.float64]
 
@@ -85,30 +87,57 @@ def mixed_profiles(n: int, *, dt: float = 0.004, seed: int = 7) -> FloatArray:
     return out
 
 
-def table1(truth: LiquidTruth, model: MSDModel, acc: FloatArray, dt: float) -> dict[str, float]:
-    """Mean MAE, RMSE, max error (mm) and P2P ratio (%) of `model` against `truth` over the rows
-    of `acc`, plus the truth's mean |η| (mm)."""
+def campaign_profiles(n: int, *, seed: int = 3) -> FloatArray:
+    """`n` accelerations (m/s², shape (n, samples), dt 4 ms) from the planning module's random
+    campaign generator (`plans.profiles.randomized`), cut or padded to 6 s windows."""
+    recipes = random_recipes(seed, n)
+    samples = round(WINDOW_S / recipes[0].dt)
+    out = np.zeros((n, samples))
+    for row, recipe in zip(out, recipes, strict=True):
+        acc = recipe.arrays[2][:samples]
+        row[: acc.size] = acc
+    return out
+
+
+def table1(truth: LiquidTruth, model: MSDModel, acc: FloatArray,
+           dt: float) -> dict[str, tuple[float, float]]:
+    """Mean and standard deviation over the rows of `acc` of the model's MAE, RMSE, max error (mm)
+    and P2P ratio (%) against `truth`, and of the truth's mean |η| (mm)."""
     measured = truth.simulate(acc, dt)
     predicted = model.simulate(acc, dt)
     metrics = compare(measured, predicted)
-    return {
-        "mae_mm": 1e3 * float(np.mean(metrics["mae"])),
-        "rmse_mm": 1e3 * float(np.mean(metrics["rmse"])),
-        "max_error_mm": 1e3 * float(np.mean(metrics["max_error"])),
-        "p2p_percent": float(np.mean(metrics["p2p_ratio"])),
-        "eta_mean_mm": 1e3 * float(np.mean(np.abs(measured))),
+    per_trial = {
+        "mae_mm": 1e3 * np.asarray(metrics["mae"]),
+        "rmse_mm": 1e3 * np.asarray(metrics["rmse"]),
+        "max_error_mm": 1e3 * np.asarray(metrics["max_error"]),
+        "p2p_percent": np.asarray(metrics["p2p_ratio"]),
+        "eta_mean_mm": 1e3 * np.mean(np.abs(measured), axis=-1),
     }
+    return {key: (float(np.mean(v)), float(np.std(v))) for key, v in per_trial.items()}
+
+
+SEED_TABLE1 = {"mae_mm": (1.0, 1.5), "rmse_mm": (1.4, 1.8), "max_error_mm": (4.2, 4.2),
+               "p2p_percent": (6.1, 10.1), "eta_mean_mm": (2.19, float("nan"))}
+"""Seed Table 1 (mean, std over trials) and the dataset's mean |η| (§4.1)."""
+
+
+def _print_table(title: str, figures: dict[str, tuple[float, float]]) -> None:
+    print(title)
+    for key, (mean, std) in figures.items():
+        seed_mean, seed_std = SEED_TABLE1[key]
+        print(f"  {key:14s} {mean:6.2f} ± {std:5.2f}   seed {seed_mean:5.2f} ± {seed_std:4.1f}")
+    ratio = figures["mae_mm"][0] / figures["eta_mean_mm"][0]
+    print(f"  MAE / mean |η| {ratio:6.2f}           seed {1.0 / 2.19:5.2f}")
 
 
 def main(argv: list[str]) -> int:
     n = int(argv[0]) if argv else 64
     model = MSDModel(tank=EXAMPLE_TANK)
-    figures = table1(LiquidTruth(model), model, mixed_profiles(n), 0.004)
-    seed = {"mae_mm": 1.0, "rmse_mm": 1.4, "max_error_mm": 4.2, "p2p_percent": 6.1,
-            "eta_mean_mm": 2.19}
-    print(f"analytic model vs twin truth, {n} mixed profiles (seed Table 1 beside)")
-    for key, value in figures.items():
-        print(f"  {key:14s} {value:7.2f}   seed {seed[key]:5.2f}")
+    truth = LiquidTruth(model)
+    _print_table(f"analytic model vs twin truth, {n} mixed profiles of 0.6–1.8 s: mean ± std "
+                 "(seed Table 1 beside)", table1(truth, model, mixed_profiles(n), 0.004))
+    _print_table(f"the same on {n} recipes of plans.profiles.randomized (0.6–3 s, gentler)",
+                 table1(truth, model, campaign_profiles(n), 0.004))
     return 0
 
 
