@@ -165,6 +165,7 @@ def complete_prefix(data: bytes, cut: int) -> tuple[list[tuple[int, bytes]], set
 @example(which="crashed", fraction=0.0)
 @example(which="crashed", fraction=1.0)
 @example(which="finished", fraction=1.0)
+@example(which="finished", fraction=0.9999)
 def test_a_part_cut_at_any_byte_recovers_exactly_its_complete_chunks(
         reference_parts: dict[str, bytes], which: str, fraction: float) -> None:
     data = reference_parts[which]
@@ -181,7 +182,8 @@ def test_a_part_cut_at_any_byte_recovers_exactly_its_complete_chunks(
     assert names == expected_names | {"labd.recovery"}
     recovery = contents["metadata"]["labd.recovery"]
     assert recovery["bytes_in_part"] == cut
-    assert recovery["file_was_complete"] == (which == "finished" and cut == len(data))
+    footer_read = which == "finished" and cut >= len(data) - 8  # only the end magic cut off
+    assert recovery["file_was_complete"] == footer_read
     assert sum(recovery["messages"].values()) == len(expected_messages)
 
 

@@ -38,6 +38,7 @@ _JSON_MESSAGE_BYTES: Final = 512  # budget charge for a JSON message, before it 
 # setpoints, feedback and η (the trial's measurements) still get through.
 _JSON_RESERVE_BYTES: Final = 16 * 1024 * 1024
 _UINT32: Final = 2**32
+_BATCH_REST_S: Final = 0.005  # writer rest between passes over the queue (s)
 
 
 class RecordingClosedError(RuntimeError):
@@ -143,6 +144,7 @@ class TrialRecording:
         # oldest of them was queued (for the flush latency).
         self._pending_since_ns: int | None = None
         self._oldest_pending_ns = 0
+        self._cpu_start_s = 0.0
         self._thread = threading.Thread(target=self._run, daemon=True,
                                         name=f"mcap-writer {trial_file.final_path.name}")
         self._thread.start()
@@ -286,32 +288,41 @@ class TrialRecording:
     # ----- writer thread ---------------------------------------------------------------------
 
     def _run(self) -> None:
-        cpu_start = time.thread_time()
+        self._cpu_start_s = time.thread_time()
         try:
             self._file.open()
         except Exception as exc:  # reported through stats and the finish future
             self._fail(exc)
-        counters = self._counters
         while True:
-            timeout = None
-            if self._pending_since_ns is not None:
-                timeout = max(0.0, (self._pending_since_ns + self._flush_interval_ns
-                                    - time.monotonic_ns()) / 1e9)
             try:
-                item = self._queue.get(timeout=timeout)
+                item = self._queue.get(timeout=self._until_flush_s())
             except queue.Empty:
                 item = None
-            if isinstance(item, _Finish):
-                self._complete(item)
-                counters.cpu_s = time.thread_time() - cpu_start
-                return
-            if item is not None and self._write(item) and self._pending_since_ns is None:
-                self._pending_since_ns = time.monotonic_ns()
-                self._oldest_pending_ns = item.queued_ns
-            if (self._pending_since_ns is not None
-                    and time.monotonic_ns() >= self._pending_since_ns + self._flush_interval_ns):
+            while item is not None:  # drain everything queued, then rest
+                if isinstance(item, _Finish):
+                    self._complete(item)
+                    return
+                if self._write(item) and self._pending_since_ns is None:
+                    self._pending_since_ns = time.monotonic_ns()
+                    self._oldest_pending_ns = item.queued_ns
+                if self._until_flush_s() == 0.0:
+                    self._flush()
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    item = None
+            if self._until_flush_s() == 0.0:
                 self._flush()
-                counters.cpu_s = time.thread_time() - cpu_start
+            # Rest a little so a few ms of messages are written in one pass: ~200 wake-ups a
+            # second instead of one per message (~1,100/s), each competing for the GIL.
+            time.sleep(min(_BATCH_REST_S, self._until_flush_s() or _BATCH_REST_S))
+
+    def _until_flush_s(self) -> float | None:
+        """Seconds until the pending chunk is due (0.0: now), or None when nothing is pending."""
+        if self._pending_since_ns is None:
+            return None
+        due_ns = self._pending_since_ns + self._flush_interval_ns
+        return max(0.0, (due_ns - time.monotonic_ns()) / 1e9)
 
     def _write(self, entry: _Entry) -> bool:
         counters = self._counters
@@ -350,6 +361,7 @@ class TrialRecording:
             self._fail(exc)
             return
         counters.flushes += 1
+        counters.cpu_s = time.thread_time() - self._cpu_start_s
         counters.flushed_messages = sum(counters.written.values())
         counters.max_flush_latency_ns = max(counters.max_flush_latency_ns,
                                             time.monotonic_ns() - self._oldest_pending_ns)
@@ -360,6 +372,7 @@ class TrialRecording:
                 self._flush()
                 final = self._file.finish(finish.trial_row)
                 self._counters.file_bytes = final.stat().st_size
+                self._counters.cpu_s = time.thread_time() - self._cpu_start_s
                 finish.future.set_result(final)
                 return
             except Exception as exc:
