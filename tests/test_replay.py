@@ -131,3 +131,34 @@ def test_replay_config_needs_a_path_and_a_sane_speed() -> None:
         CameraConfig(driver="replay")
     with pytest.raises(ValidationError, match="speed"):
         ReplayConfig(path=Path("x.mcap"), speed=-1)
+
+
+async def test_a_synthetic_trial_recorded_by_labd_replays_frame_for_frame(tmp_path: Path) -> None:
+    import asyncio
+    import math
+
+    from drivers.ids.config import Roi, SyntheticConfig
+    from drivers.ids.synthetic import SyntheticCamera
+    from labd.recorder.recorder import Recorder
+
+    config = CameraConfig(roi=Roi(x=0, y=520, width=256, height=96),
+                          synthetic=SyntheticConfig(realtime=False, drop_frames=(7, 8, 30)))
+    camera = SyntheticCamera(config, lambda t: 0.001 * math.sin(t * 2e-8), tank_length_m=0.06)
+    async with camera:
+        await camera.start()
+        originals = [await camera.next_frame() for _ in range(40)]
+        await camera.stop()
+    recording = Recorder(tmp_path).open_trial("replay", 1, "synthetic", recipe_json="{}",
+                                              config={}, calibration=None)
+    for frame in originals:
+        assert recording.image(frame.host_time_ns, frame.frame_id, frame.image)
+    path = await asyncio.wrap_future(recording.finish({}, "completed"))
+
+    replayed = await read_all(ReplayCamera(replay_config(path, speed=0)))
+    assert [f.frame_id for f in replayed] == [f.frame_id for f in originals]
+    assert [f.drops.missing for f in replayed] == [f.drops.missing for f in originals]
+    for copy, original in zip(replayed, originals, strict=True):
+        np.testing.assert_array_equal(copy.image, original.image)
+    # log_time is the host time on the trial's wall clock: the spacing survives exactly.
+    np.testing.assert_array_equal(np.diff([f.device_time_ns for f in replayed]),
+                                  np.diff([f.host_time_ns for f in originals]))
