@@ -18,6 +18,7 @@ from drivers.twin import (
     render_frame,
 )
 from labd.vision import CameraCalibration, SurfaceExtractor, VisionConfig
+from labd.vision.subpixel import _gaussian_peak_offset, band_edges
 from plans.models import EXAMPLE_TANK, MSDModel, Tank
 
 L = EXAMPLE_TANK.length
@@ -48,6 +49,24 @@ def test_subpixel_slope_is_within_the_target(name: str) -> None:
         assert abs(fit.slope - slope) < 2e-5
         assert fit.eta_m == pytest.approx(fit.slope * L / 2)
         assert fit.theta_rad == pytest.approx(np.arctan(fit.slope))
+
+
+def test_log_parabola_finds_a_sampled_gaussian_peak_exactly() -> None:
+    true_offsets = np.linspace(-0.5, 0.5, 11)
+    samples = [np.exp(-0.5 * ((k - true_offsets) / 1.3) ** 2) for k in (-1, 0, 1)]
+    np.testing.assert_allclose(_gaussian_peak_offset(*samples), true_offsets, atol=1e-12)
+
+
+def test_noise_free_edge_rows_are_unbiased_at_every_sub_pixel_phase() -> None:
+    """A line climbing 1/8 px per sample sweeps every phase; each point must sit on it."""
+    spec = dataclasses.replace(FULL, noise=None)
+    image, truth = render_frame(spec, -0.0025, np.random.default_rng(0))
+    tuning = VisionConfig().subpixel
+    points = band_edges(image, (truth.image_slope, truth.intercept_px), tuning, margin=0)
+    assert points.x.size == points.columns_sampled
+    # Summing 4 columns of a tilted edge averages their rows (the truth at the bin centre);
+    # the blend of 4 phases leaves a periodic error of ~0.003 px, 10× below the parabola's.
+    np.testing.assert_allclose(points.y, truth.rows(points.x), atol=4e-3)
 
 
 def test_classic_is_biased_by_uneven_light_where_subpixel_is_not() -> None:

@@ -2,13 +2,16 @@
 
 The extractor is the only place that decides whether a fit may be trusted. Every frame goes
 through the same gate whatever the method: exposure (dark, saturated), enough edge points,
-enough of the width covered (blocked), a small residual and a credible slope. Anything else
-comes back with `ok = False` and the reason, never with a number that looks valid.
+enough of the width on the line (blocked), no second straight edge competing with it
+(ambiguous, subpixel only), a small residual, a small standard error and a credible slope.
+Anything else comes back with `ok = False` and the reason, never with a number that looks valid.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,8 +60,6 @@ class SurfaceExtractor:
         self.calibration = calibration
         self._flat_gain = None if flat_field is None else self._gain_from_flat(flat_field)
         self._track: tuple[float, float] | None = None
-        # The current frame's ROI and coarse points, for the rival-edge check (subpixel only).
-        self._rival_source: tuple[NDArray[np.uint8], EdgePoints | None] | None = None
 
     def reset(self) -> None:
         """Forget the tracked line; the next frame is searched over its full height."""
@@ -87,13 +88,13 @@ class SurfaceExtractor:
             x += margin
             columns = width - 2 * margin
             covered = np.unique(x).size
-            self._rival_source = None
+            rival = None
         else:
             points, coarse = self._subpixel_points(roi, margin)
             x, y, columns = points.x, points.y, points.columns_sampled
             covered = x.size
-            self._rival_source = (roi, coarse)
-        fit, raw_line = self._judge(x, y, columns, covered, roi.shape)
+            rival = partial(self._rival_coverage, roi, coarse)
+        fit, raw_line = self._judge(x, y, columns, covered, roi.shape, rival)
         if method == "subpixel":
             self._track = raw_line if fit.ok else None
         return fit
@@ -122,9 +123,11 @@ class SurfaceExtractor:
         return robust_line(x, y, self.config.subpixel.clip_sigmas)
 
     def _judge(self, x: NDArray[np.float64], y: NDArray[np.float64], columns: int,
-               covered: int, shape: tuple[int, int]
+               covered: int, shape: tuple[int, int],
+               rival: Callable[[LineFit, float], float] | None
                ) -> tuple[SurfaceFit, tuple[float, float] | None]:
-        """The fit and its verdict, plus the line in raw ROI pixels (what tracking follows)."""
+        """The fit and its verdict, plus the line in raw ROI pixels (what tracking follows).
+        `rival(fit, coverage)`, if given, measures a competing straight edge."""
         method, limits = self.config.method, self.config.quality
         found = int(x.size)
         if found < limits.min_points or np.unique(x).size < 2:
@@ -154,8 +157,8 @@ class SurfaceExtractor:
         elif span < limits.min_span:
             reason = (f"blocked: the edge spans {span:.0%} of the width, need "
                       f"min_span = {limits.min_span:.0%}")
-        elif (rival := self._rival_coverage(raw, coverage)) > limits.max_rival_coverage:
-            reason = (f"ambiguous: {rival:.0%} of the columns agree on a second straight edge "
+        elif rival is not None and (share := rival(raw, coverage)) > limits.max_rival_coverage:
+            reason = (f"ambiguous: {share:.0%} of the columns agree on a second straight edge "
                       f"(an occluder?), limit max_rival_coverage = "
                       f"{limits.max_rival_coverage:.0%}")
         elif line.residual_px > limits.max_residual_px:
@@ -171,14 +174,14 @@ class SurfaceExtractor:
             return fit, (raw.slope, raw.intercept)
         return rejected(method, reason, **measured), None
 
-    def _rival_coverage(self, fit: LineFit, coverage: float) -> float:
+    def _rival_coverage(self, roi: NDArray[np.uint8], coarse: EdgePoints | None, fit: LineFit,
+                        coverage: float) -> float:
         """The share of columns whose strongest edge, searched over the full height, lies on
         one straight line away from the fit: an occluder's edge lines up, droplets and menisci
-        scatter. Only looked for when the fit leaves room for such a rival."""
-        limits = self.config.quality
-        if self._rival_source is None or coverage >= 1.0 - limits.max_rival_coverage:
+        scatter. Only looked for when the fit leaves room for such a rival; `coarse` is this
+        frame's full-height search if one was already run."""
+        if coverage >= 1.0 - self.config.quality.max_rival_coverage:
             return 0.0
-        roi, coarse = self._rival_source
         if coarse is None:
             coarse = coarse_points(roi, self.config.subpixel, self.config.column_margin_px)
         off = np.abs(coarse.y - (fit.slope * coarse.x + fit.intercept)) > RIVAL_OFFSET_PX

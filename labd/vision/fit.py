@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -150,6 +151,6 @@ class SurfaceFit:
                 for k, v in asdict(self).items()}
 
 
-def rejected(method: str, reason: str, **fields: float | int) -> SurfaceFit:
+def rejected(method: str, reason: str, **measured: Any) -> SurfaceFit:
     """A fit that must not be used, with the reason and whatever was measured on the way."""
-    return SurfaceFit(ok=False, reason=reason, method=method, **fields)  # type: ignore[arg-type]
+    return SurfaceFit(ok=False, reason=reason, method=method, **measured)

@@ -4,12 +4,14 @@ The surface is the place in each column where the light steps down from the lit 
 liquid, so its row is the peak of the downward intensity gradient. Two passes keep the work small
 enough for 1,000+ frames/s without touching every pixel of a 1920×400 frame:
 
-- a coarse pass (only without a usable previous line) looks at every `coarse_step`-th column
-  over the full height and fits a rough line;
+- a coarse pass (without a usable previous line, or to look for a competing edge when the
+  fit leaves many columns unexplained) finds the strongest step in every `coarse_step`-th
+  column over the full height, whole rows only, and fits a rough line;
 - the fine pass sums `column_bin` adjacent columns inside a band of ±`band_half_height` rows
   around the predicted line, and refines each gradient peak with a 3-point Gaussian (log-
-  parabola) interpolation, which is exact for a Gaussian-blurred edge where the plain parabola
-  would pull every point by up to 0.025 px toward the nearest row.
+  parabola) interpolation: exact for a Gaussian peak, and within 0.003 px on the gradient of
+  a blurred edge (σ = 1.2 px, 4 columns binned), where the plain parabola pulls each point up
+  to 0.025 px toward the nearest row, a bias that does not average out along a gentle tilt.
 """
 
 from __future__ import annotations
