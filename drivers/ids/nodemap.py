@@ -214,15 +214,17 @@ class LatchNodes:
 
 
 def probe_latch(nodes: NodeAccess) -> LatchNodes | None:
-    """The timestamp-latch nodes this camera has: SFNC (ns), the older GigE Vision pair (ticks),
-    or None when the clock cannot be latched."""
+    """The timestamp-latch nodes this camera has: SFNC's (ns), or one of the older pairs in ticks
+    of their tick frequency (1 GHz when the camera does not say); None when there are none."""
     if nodes.has("TimestampLatch") and nodes.has("TimestampLatchValue"):
         return LatchNodes("TimestampLatch", "TimestampLatchValue")
-    if nodes.has("GevTimestampControlLatch") and nodes.has("GevTimestampValue"):
-        ticks_per_s = 1e9
-        if nodes.has("GevTimestampTickFrequency"):
-            ticks_per_s = float(nodes.value("GevTimestampTickFrequency"))
-        return LatchNodes("GevTimestampControlLatch", "GevTimestampValue", 1e9 / ticks_per_s)
+    for prefix in ("Gev", ""):
+        command, value = f"{prefix}TimestampControlLatch", f"{prefix}TimestampValue"
+        if nodes.has(command) and nodes.has(value):
+            ticks_per_s = 1e9
+            if nodes.has(frequency := f"{prefix}TimestampTickFrequency"):
+                ticks_per_s = float(nodes.value(frequency))
+            return LatchNodes(command, value, 1e9 / ticks_per_s)
     return None
 
 
