@@ -4,12 +4,18 @@ maximisation, and the hybrid with ZV input shaping.
 The MSD model is linear and discretised exactly (first-order hold on the 4 ms grid), so the
 time-optimal and slosh problems are convex and are solved to their global optimum on the grid:
 the slosh goal as one sparse QP (Clarabel), the time goal by bisection on the number of samples
-over always-feasible LPs. Mixing is non-convex and is refined by CasADi + IPOPT (multiple
-shooting) from a convex warm start. The seed's own method, single shooting with RK4 and IPOPT,
-is kept as `plans.ocp.baseline` for comparison.
+over always-feasible LPs, and the hybrid by optimising through the ZV shaper's convolution.
+Mixing is non-convex and is refined by CasADi + IPOPT (multiple shooting) from a convex warm
+start; the same shooting solver takes any CasADi-expressible or wrapped black-box dynamics. The
+seed's own method, single shooting with RK4 and IPOPT, is kept as the baseline.
 
     from plans.ocp import OCPProblem, plan
     recipe = plan(OCPProblem(goal="time", distance=0.6, eta_max=0.005))
+
+Modules: `problem` (the validated request), `prediction` (exact linear maps), `program`
+(Clarabel), `transcription` (the sparse convex program), `feasibility` (reach and min-peak
+probes, bisection), `fixed_time`, `time_optimal`, `hybrid`, `dynamics` and `shooting` (CasADi),
+`mixing`, `baseline` (the seed's method), `result` (verification and the Recipe), `plan`.
 """
 
 from plans.ocp.errors import InfeasibleError, PlanningError, SolverError

@@ -7,8 +7,10 @@ sources fit that shape:
 - `exact_msd`: the MSD model's exact FOH matrices (`plans.ocp.prediction`), the reference;
 - `from_ode`: any CasADi-expressible ODE ż = f(z, a), integrated by fixed-step RK4 (what a
   nonlinear or enhanced model provides);
-- a black box (a neural network in ONNX, say) wrapped as a `casadi.Function` (for example a
-  `casadi.Callback` with finite-difference derivatives) and passed as `step` directly.
+- a black box (a neural network in ONNX, say) wrapped as a `casadi.Function` and passed as
+  `step` directly, solved with `expand=False`. That path is not exercised by the tests, and a
+  Python `casadi.Callback` that leaves derivatives to finite differences is very slow (a few
+  IPOPT iterations a minute at N = 200, measured); give it its Jacobian.
 """
 
 from __future__ import annotations
