@@ -10,7 +10,8 @@ from pydantic import ValidationError
 
 from drivers.ids.config import CameraConfig, Roi, SyntheticConfig
 from drivers.ids.source import CameraError, Frame
-from drivers.ids.synthetic import SyntheticCamera
+from drivers.ids.synthetic import SyntheticCamera, render_spec
+from drivers.twin.render import render_mean
 
 TANK_LENGTH = 0.060
 SMALL_ROI = Roi(x=800, y=520, width=320, height=160)
@@ -131,3 +132,11 @@ def test_make_source_builds_the_configured_driver() -> None:
     assert isinstance(synthetic, SyntheticCamera)
     with pytest.raises(ValueError, match="eta_at"):
         make_source(CameraConfig())
+
+
+async def test_meniscus_frames_come_from_the_exact_renderer() -> None:
+    frames = await take(camera(meniscus=True, noise=False), 2)
+    assert frames[1].truth is not None
+    config = CameraConfig(roi=SMALL_ROI, synthetic=SyntheticConfig(meniscus=True, noise=False))
+    mean, _ = render_mean(render_spec(config, TANK_LENGTH), frames[1].truth.eta_m)
+    np.testing.assert_array_equal(frames[1].image, np.clip(np.rint(mean), 0, 255))
