@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -135,3 +136,89 @@ async def test_a_refused_reconfiguration_leaves_the_camera_as_it_was() -> None:
         assert camera.config.roi.height == 400
         for name in ("Width", "Height", "OffsetY", "ExposureTime", "AcquisitionFrameRate"):
             assert device.nodes.values[name] == before[name]
+
+
+class _FakeDescriptor:
+    def __init__(self, serial: str, openable: bool = True) -> None:
+        self._serial, self._openable = serial, openable
+        self.opened = False
+
+    def SerialNumber(self) -> str:  # noqa: N802 - the ids_peak method names
+        return self._serial
+
+    def IsOpenable(self, access: int) -> bool:  # noqa: N802
+        return self._openable
+
+    def OpenDevice(self, access: int) -> object:  # noqa: N802
+        self.opened = True
+        raise _OpenedError(self._serial)
+
+
+class _OpenedError(Exception):
+    """Raised by the fake at the point the real library would return an opened device."""
+
+
+def fake_ids_peak(monkeypatch: pytest.MonkeyPatch,
+                  devices: list[_FakeDescriptor]) -> list[str]:
+    """Install a stand-in `ids_peak` package listing `devices`; returns the library call log."""
+    import types
+
+    calls: list[str] = []
+
+    class Library:
+        @staticmethod
+        def Initialize() -> None:  # noqa: N802
+            calls.append("Initialize")
+
+        @staticmethod
+        def Close() -> None:  # noqa: N802
+            calls.append("Close")
+
+    class Manager:
+        def Update(self) -> None:  # noqa: N802
+            calls.append("Update")
+
+        def Systems(self) -> list[str]:  # noqa: N802
+            return ["u3v.cti"]
+
+        def Devices(self) -> list[_FakeDescriptor]:  # noqa: N802
+            return devices
+
+    peak = types.SimpleNamespace(
+        Library=Library, DeviceManager=types.SimpleNamespace(Instance=Manager),
+        NotFoundException=LookupError, DeviceAccessType_Control=1)
+    package = types.ModuleType("ids_peak")
+    package.ids_peak = peak  # type: ignore[attr-defined]
+    package.ids_peak_ipl_extension = types.SimpleNamespace()  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "ids_peak", package)
+    return calls
+
+
+@pytest.mark.parametrize(("devices", "serial", "message"), [
+    ([], None, "no camera found: check the USB3 cable"),
+    ([_FakeDescriptor("4104"), _FakeDescriptor("4200")], "9999",
+     "no camera with serial 9999 (found: 4104, 4200)"),
+    ([_FakeDescriptor("4104", openable=False)], None, "camera 4104 is in use by another program"),
+])
+def test_opening_explains_why_no_camera_opened(monkeypatch: pytest.MonkeyPatch,
+                                               devices: list[_FakeDescriptor], serial: str | None,
+                                               message: str) -> None:
+    from drivers.ids.peak import IdsPeakDevice
+    from drivers.ids.source import NoCameraError
+
+    calls = fake_ids_peak(monkeypatch, devices)
+    with pytest.raises(NoCameraError, match=re.escape(message)):
+        IdsPeakDevice(serial)
+    assert calls == ["Initialize", "Update", "Close"]  # the library is released again
+
+
+def test_the_configured_serial_is_the_camera_opened(monkeypatch: pytest.MonkeyPatch) -> None:
+    from drivers.ids.peak import IdsPeakDevice
+
+    devices = [_FakeDescriptor("4104"), _FakeDescriptor("4200")]
+    fake_ids_peak(monkeypatch, devices)
+    with pytest.raises(_OpenedError, match="4200"):
+        IdsPeakDevice("4200")
+    assert [d.opened for d in devices] == [False, True]
+    with pytest.raises(_OpenedError, match="4104"):
+        IdsPeakDevice(None)  # no serial: the first camera
