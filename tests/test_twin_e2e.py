@@ -17,15 +17,15 @@ from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import Robot, RobotConfig, RunResult
 from drivers.twin.liquid import LiquidTruth, LiquidTwin
 from drivers.twin.world import TwinWorld
-from labd.vision.config import VisionConfig
+from labd.vision.config import SubpixelTuning, VisionConfig
 from labd.vision.extractor import SurfaceExtractor
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.profiles.cams import cycloidal
 
 TANK = EXAMPLE_TANK
 PIXEL = TANK.length / 960  # the flask spans a 960 px wide ROI
-ROI = Roi(x=0, y=400, width=960, height=320)
-SYNTHETIC = SyntheticConfig(realtime=True, pixel_size_m=PIXEL, surface_row_px=560.0,
+ROI = Roi(x=0, y=400, width=960, height=400)
+SYNTHETIC = SyntheticConfig(realtime=True, pixel_size_m=PIXEL, surface_row_px=600.0,
                             centre_column_px=479.5, clock_drift_ppm=80.0,
                             clock_offset_s=4321.0, latch_jitter_s=50e-6)
 
@@ -109,8 +109,11 @@ async def test_vision_recovers_the_twin_eta_on_the_host_time_base() -> None:
     truth_eta = np.array([frame.truth.eta_m for frame in frames if frame.truth is not None])
     assert np.max(np.abs(twin_eta)) > 1.5e-3  # the move really sloshed the liquid
 
-    # Frames whose whole surface line lies inside the ROI must all be measured.
-    extractor = SurfaceExtractor(VisionConfig(pixel_size_m=PIXEL), TANK.length)
+    # Frames whose whole surface line lies inside the ROI must all be measured. Each frame is
+    # searched afresh: at 5 mm a frame the wall end of the line moves farther than the
+    # extractor's tracking band between frames.
+    vision = VisionConfig(pixel_size_m=PIXEL, subpixel=SubpixelTuning(track=False))
+    extractor = SurfaceExtractor(vision, TANK.length)
     fits = [extractor.extract(frame.image) for frame in frames]
     inside = np.array([_line_inside(frame) for frame in frames])
     assert inside.mean() > 0.8
