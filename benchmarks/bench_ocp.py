@@ -44,10 +44,12 @@ def timed(run: Callable[[], Recipe]) -> tuple[Recipe, float]:
 
 
 def baseline_peak(problem: OCPProblem, result: BaselineResult) -> float:
-    """The exact model's peak |η| (m) for the baseline's motion on its own grid, settle included."""
-    settle = np.zeros(round(problem.settle / result.h))
-    eta = problem.model.simulate(np.concatenate([result.acc, settle]), result.h)
-    return float(np.max(np.abs(eta)))
+    """The exact model's peak |η| (m) at the samples the baseline constrains: its own grid of
+    step h during the motion, then the 4 ms grid over the settle window."""
+    motion, state = problem.model.simulate(result.acc, result.h, return_state=True)
+    settle = problem.model.simulate(np.zeros(problem.settle_samples + 1), problem.dt,
+                                    initial_state=state)
+    return float(max(np.max(np.abs(motion)), np.max(np.abs(settle))))
 
 
 def describe(result: BaselineResult) -> str:
