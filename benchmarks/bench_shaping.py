@@ -60,50 +60,48 @@ def over_limits(recipe: Recipe) -> str:
     return ", ".join(out)
 
 
-def row(label: str, recipe: Recipe, baseline: tuple[float, float] | None,
-        compressed_peak: float | None = None) -> tuple[str, float]:
-    """A table row, and the peak-η ratio against the unshaped baseline (1 for the baseline)."""
-    peak, res = eta_figures(recipe)
-    delay = 100 * (recipe.duration / DURATION - 1)
-    ratio = 1.0 if baseline is None else peak / baseline[0]
-    shown = "" if baseline is None else f"{ratio:.3f}"
-    res_ratio = "" if baseline is None else f"{res / baseline[1]:.3f}"
-    vs_compressed = "" if compressed_peak is None else f"{peak / compressed_peak:.3f}"
-    text = (f"| {label} | {recipe.duration:.3f} | {delay:+.1f} | {peaks(recipe)['a_max']:.2f} "
-            f"| {peak * 1e3:.2f} | {shown} | {vs_compressed} | {res * 1e3:.2f} | {res_ratio} "
-            f"| {over_limits(recipe) or 'none'} |")
-    return text, ratio
-
-
 def seed_table() -> tuple[list[str], list[tuple[str, float, float, float, float]]]:
-    """The §4.3 table, and per case (label, unshaped peak m, ZV ratio, time-scaled ratios
-    against the unshaped 1.2 s motion and against the unshaped compressed base)."""
+    """The §4.3 table, one row per corner style and acceleration fraction, and per case
+    (label, unshaped peak η m, ZV ratio, time-scaled ratios against the unshaped 1.2 s motion
+    and against the unshaped compressed base)."""
     shaper = zv(float(MODEL.omega[0]), float(MODEL.zeta[0]))
-    delay = shaper.on_grid(DEFAULT_LIMITS.dt)[0][-1] * DEFAULT_LIMITS.dt
-    lines = ["| profile | T (s) | delay % | peak a (m/s²) | peak η (mm) | ×unshaped "
-             "| ×compressed unshaped | residual η (mm) | ×unshaped | over default limits |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    dt = DEFAULT_LIMITS.dt
+    delay = shaper.on_grid(dt)[0][-1] * dt
+    shaped_duration = DURATION + delay
+    lines = [f"| corners, accel fraction | unshaped {DURATION:.3f} s: peak / residual η (mm) "
+             f"| ZV {shaped_duration:.3f} s (+{100 * delay / DURATION:.1f} %): peak η (×unshaped)"
+             f" / residual | time-scaled ZV {DURATION:.3f} s: peak a (m/s²) | peak η (×unshaped, "
+             "×compressed unshaped) / residual | over default limits (unshaped; time-scaled) |",
+             "|---|---|---|---|---|---|"]
     cases = []
     for style, limits, step in (("step", STEP_LIMITS, True),
                                 ("jerk-limited", DEFAULT_LIMITS, False)):
         for fraction in FRACTIONS:
             base = trapezoid(DISTANCE, DURATION, fraction, step=step, limits=limits)
-            f = base.meta["params"]["accel_fraction"]
-            tag = f"{style}, f = {f:.3f}" + (" (a_max)" if fraction is None else "")
-            baseline = eta_figures(base)
-            lines.append(row(f"{tag}: unshaped", base, None)[0])
-            text, zv_ratio = row(f"{tag}: ZV", shape(base, shaper, limits=limits), baseline)
-            lines.append(text)
+            tag = f"{style}, {base.meta['params']['accel_fraction']:.3f}" + (
+                " (a_max)" if fraction is None else "")
+            peak0, res0 = eta_figures(base)
+            shaped = shape(base, shaper, limits=limits)
+            assert abs(shaped.duration - shaped_duration) < 1e-9
+            peak1, res1 = eta_figures(shaped)
             try:
                 scaled = time_scaled(base, shaper, limits=limits)
             except LimitExceededError as exc:  # the table shows by how much
                 scaled = exc.recipe
+            peak2, res2 = eta_figures(scaled)
             compressed = rebuild(base, duration=DURATION - delay, limits=relaxed(limits))
-            text, ts_ratio = row(f"{tag}: time-scaled ZV", scaled, baseline,
-                                 eta_figures(compressed)[0])
-            lines.append(text)
-            cases.append((tag, baseline[0], zv_ratio, ts_ratio,
-                          eta_figures(scaled)[0] / eta_figures(compressed)[0]))
+            peak_c = eta_figures(compressed)[0]
+            a2 = peaks(scaled)["a_max"]
+            excess = f" (+{100 * (a2 / DEFAULT_LIMITS.a_max - 1):.0f} %)" if (
+                a2 > DEFAULT_LIMITS.a_max * (1 + 1e-9)) else ""
+            lines.append(
+                f"| {tag} | {peak0 * 1e3:.2f} / {res0 * 1e3:.2f} "
+                f"| {peak1 * 1e3:.2f} (×{peak1 / peak0:.3f}) / {res1 * 1e3:.2f} "
+                f"| {a2:.2f}{excess} "
+                f"| {peak2 * 1e3:.2f} (×{peak2 / peak0:.3f}, ×{peak2 / peak_c:.3f}) / "
+                f"{res2 * 1e3:.2f} | {over_limits(base) or 'none'}; "
+                f"{over_limits(scaled) or 'none'} |")
+            cases.append((tag, peak0, peak1 / peak0, peak2 / peak0, peak2 / peak_c))
     return lines, cases
 
 
