@@ -37,8 +37,8 @@ DEFAULT_VTOL = 0.05
 class Shaper:
     """Impulse amplitudes (dimensionless, sum 1) at `times` (s, the first is 0, increasing).
 
-    `name` says what it is ("zv", "zvd+zvd", …) and `modes` the (ω rad/s, ζ) pairs it was designed
-    for; both are provenance for recipe meta.
+    `name` says what it is ("zv"; "zv*4" for one per mode of four, "zv+zvd" for a mix) and
+    `modes` the (ω rad/s, ζ) pairs it was designed for; both are provenance for recipe meta.
     """
 
     amplitudes: tuple[float, ...]
@@ -70,6 +70,8 @@ class Shaper:
 
     def on_grid(self, dt: float) -> tuple[tuple[int, ...], tuple[float, ...]]:
         """Sample offsets n_i = round(t_i/dt) and amplitudes, impulses on one sample merged."""
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive sample period in s, got {dt!r}")
         merged: dict[int, float] = {}
         for amplitude, t in zip(self.amplitudes, self.times, strict=True):
             n = round(t / dt)
@@ -83,9 +85,9 @@ class Shaper:
         return Shaper(amplitudes, tuple(n * dt for n in offsets), f"{self.name}@{dt:g}s",
                       self.modes)
 
-    def describe(self, dt: float | None = None) -> dict[str, object]:
+    def describe(self, dt: float | None = None) -> dict[str, JsonValue]:
         """JSON-ready provenance: kind, design modes, impulses and, on a grid, the offsets."""
-        out: dict[str, object] = {
+        out: dict[str, JsonValue] = {
             "kind": self.name,
             "modes": [{"omega": w, "zeta": z} for w, z in self.modes],
             "amplitudes": list(self.amplitudes),
