@@ -1,21 +1,26 @@
 """RT stream timing: a 60 s recipe streamed to the controller emulator, unloaded and under load.
 
-The emulator runs in its own process (as the F60 is its own machine). The streamer runs in a
-thread of this process, as in the daemon. The load is a stand-in for the daemon's heavy work:
-a thread that, at 180 fps, builds a Mono8 ROI frame, runs an OpenCV/NumPy surface extraction on
-it (blur, vertical Sobel, per-column argmax) and writes it, with two JSON messages, to an MCAP
-file with lz4 chunks. Baseline: the same streamer with no load, in the same run.
+The emulator runs in its own process (as the F60 is its own machine). The load is a stand-in for
+the daemon's heavy work: a thread that, at 180 fps, builds a Mono8 ROI frame, runs an OpenCV/NumPy
+surface extraction on it (blur, vertical Sobel, edge fit) and writes it, with two JSON messages,
+to an MCAP file with lz4 chunks. Runs, in this order:
+
+  platform     a bare sleep-then-spin timer loop (SCHED_FIFO), no KRNX: this machine's own jitter
+  unloaded     the streamer (thread mode), no load: the baseline of the loaded runs
+  loaded       the streamer under load, in the RT process (`ProcessKrnx`) and in a thread
 
 Targets: |period error| p99 < 0.5 ms, max < 2 ms, 0 missed cycles.
 
-    python benchmarks/bench_rt.py [--seconds 60] [--baseline-seconds 30]
+    python benchmarks/bench_rt.py [--seconds 60] [--thread-seconds 20] [--baseline-seconds 15]
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import multiprocessing as mp
+import os
 import tempfile
 import threading
 import time
@@ -26,26 +31,29 @@ import cv2
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from drivers.kawasaki.krnx import RtcInfo
+from drivers.kawasaki.krnx import KrnxApi, RtcInfo
 from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.planning import plan_stream
 from drivers.kawasaki.pose import Pose
+from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.kawasaki.streamer import Streamer
 from drivers.kawasaki.timing import TimingStats
 from plans.recipe import Recipe
 
 DT = 0.004
-ROI = (256, 1920)  # rows, columns of the camera ROI (Mono8)
+ROI = (400, 640)  # rows, columns of the camera ROI (Mono8), the configured default
+ROTATE_S = 10.0  # start a new MCAP file (and delete the old) this often, to bound disk use
 FPS = 180
 
 
 def serve_emulator(pipe: Connection) -> None:
-    """Child process: run the emulator until the parent says stop."""
+    """Child process: run the emulator; answer 'underruns' until the parent says stop."""
     from drivers.kawasaki.emulator import Emulator, EmulatorConfig
 
     with Emulator(EmulatorConfig(drift_ppm=30)) as emulator:
         pipe.send(emulator.rtc_address)
-        pipe.recv()
+        while pipe.recv() == "underruns":
+            pipe.send(emulator.model.underruns)
 
 
 def back_and_forth(seconds: float, stroke: float = 0.1, move: float = 1.5) -> Recipe:
@@ -74,6 +82,7 @@ class VisionAndRecordingLoad:
     def __init__(self, directory: Path) -> None:
         self.path = directory / "load.mcap"
         self.frames = 0
+        self.bytes_written = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="load", daemon=True)
         rng = np.random.default_rng(0)
@@ -90,6 +99,12 @@ class VisionAndRecordingLoad:
         return self.frames
 
     def _run(self) -> None:
+        next_frame = time.monotonic()
+        while not self._stop.is_set():
+            next_frame = self._record_one_file(next_frame)
+
+    def _record_one_file(self, next_frame: float) -> float:
+        self.path.unlink(missing_ok=True)
         with self.path.open("wb") as f:
             writer = Writer(f, compression=CompressionType.LZ4)
             writer.start()
@@ -97,8 +112,8 @@ class VisionAndRecordingLoad:
             eta = writer.register_channel("/slosh/eta", "json", 0)
             feedback = writer.register_channel("/robot/feedback", "json", 0)
             period = 1.0 / FPS
-            next_frame = time.monotonic()
-            while not self._stop.is_set():
+            rotate_at = time.monotonic() + ROTATE_S
+            while not self._stop.is_set() and time.monotonic() < rotate_at:
                 frame = np.roll(self._background, self.frames % 7, axis=0)
                 blurred = cv2.GaussianBlur(frame, (5, 5), 1.2)
                 gradient = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3)
@@ -113,6 +128,7 @@ class VisionAndRecordingLoad:
                     {"pose": {"x": 333.2, "y": float(edge[0]), "z": 275.4}, "buffer_length": 1,
                      "rtc_switch": True, "error_code": 0}).encode(), now)
                 self.frames += 1
+                self.bytes_written += frame.nbytes
                 next_frame += period
                 delay = next_frame - time.monotonic()
                 if delay > 0:
@@ -120,79 +136,125 @@ class VisionAndRecordingLoad:
                 else:
                     next_frame = time.monotonic()  # cannot keep up: run flat out
             writer.finish()
+        return next_frame
 
 
-def stream_once(krnx: EmulatorKrnx, recipe: Recipe) -> tuple[TimingStats, int]:
-    """One RTC session: activate, plan through the emulator's IK, stream, stop."""
+def stream_once(krnx: KrnxApi, recipe: Recipe) -> TimingStats:
+    """One RTC session: activate, plan through the emulator's IK, stream, kill the program."""
     krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=1, interpolation=1))
     krnx.set_rtc_comp_mask(0, 0b111111)
     krnx.old_comp_clear(0)
     motion = krnx.get_cur_motion_data_ex(0)
-    plan = plan_stream(krnx, recipe, Pose.from_krnx(motion.xyzoat), (0.0, 1.0, 0.0),
-                       motion.ang_ref)
+    start, axis = Pose.from_krnx(motion.xyzoat), (0.0, 1.0, 0.0)
+    if isinstance(krnx, ProcessKrnx):
+        plan = krnx.plan(recipe, start, axis, motion.ang_ref)
+    else:
+        plan = plan_stream(krnx, recipe, start, axis, motion.ang_ref)
     krnx.execute(0, "rb_rtc1")
     while not krnx.get_rtc_switch(0):
         time.sleep(0.002)
-    before = krnx.latest_state()
-    result = Streamer(krnx, plan).run()
-    after = krnx.latest_state()
+    result = krnx.stream(plan) if isinstance(krnx, ProcessKrnx) else Streamer(krnx, plan).run()
     krnx.kill(0)
     if result.fault is not None:
         raise SystemExit(f"stream aborted: {result.fault}")
-    underruns = (after.underruns if after else 0) - (before.underruns if before else 0)
-    return result.timing, underruns
+    return result.timing
 
 
-def report(name: str, stats: TimingStats, underruns: int, baseline: TimingStats | None) -> None:
-    def ratio(value: float, base: float) -> str:
-        return f"  ({value / base:.2f}× unloaded)" if baseline is not None and base > 0 else ""
+def platform_jitter(seconds: float) -> TimingStats:
+    """The streamer's wait (sleep, then spin to the deadline) with nothing else in the cycle."""
+    period = round(DT * 1e9)
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    try:
+        starts, deadlines = [], []
+        deadline = time.monotonic_ns()
+        for _ in range(round(seconds / DT)):
+            deadline += period
+            remaining = deadline - time.monotonic_ns()
+            if remaining > 300_000:
+                time.sleep((remaining - 300_000) / 1e9)
+            while time.monotonic_ns() < deadline:
+                pass
+            starts.append(time.monotonic_ns())
+            deadlines.append(deadline)
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    late = np.array(starts) - np.array(deadlines)
+    return TimingStats.from_cycles(np.array(starts), np.array(deadlines), DT,
+                                   int(np.sum(late > period)))
 
-    b = baseline or stats
+
+def report(name: str, stats: TimingStats, underruns: int | None,
+           baseline: TimingStats | None, baseline_name: str = "") -> None:
     ms = 1e3
+
+    def line(label: str, value: float, base: float | None, target: str = "") -> None:
+        ratio = f"  ({value / base:.2f}× {baseline_name})" if base else ""
+        print(f"  {label} {value * ms:.3f} ms{target}{ratio}")
+
+    b = baseline
     print(f"{name}: {stats.cycles} cycles")
-    print(f"  |period error| p50 {stats.period_error_p50 * ms:.3f} ms"
-          f"{ratio(stats.period_error_p50, b.period_error_p50)}")
-    print(f"  |period error| p99 {stats.period_error_p99 * ms:.3f} ms (target < 0.5)"
-          f"{ratio(stats.period_error_p99, b.period_error_p99)}")
-    print(f"  |period error| max {stats.period_error_max * ms:.3f} ms (target < 2)"
-          f"{ratio(stats.period_error_max, b.period_error_max)}")
-    print(f"  lateness p99 {stats.lateness_p99 * ms:.3f} ms, max {stats.lateness_max * ms:.3f} ms")
-    print(f"  missed cycles {stats.missed_cycles} (target 0); controller FIFO underruns"
-          f" {underruns}")
+    line("|period error| p50", stats.period_error_p50, b.period_error_p50 if b else None)
+    line("|period error| p99", stats.period_error_p99, b.period_error_p99 if b else None,
+         " (target < 0.5)")
+    line("|period error| max", stats.period_error_max, b.period_error_max if b else None,
+         " (target < 2)")
+    line("lateness p99", stats.lateness_p99, b.lateness_p99 if b else None)
+    extra = "" if underruns is None else f"; controller FIFO underruns {underruns}"
+    print(f"  missed cycles {stats.missed_cycles} (target 0){extra}", flush=True)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0, help="loaded run length (s)")
-    parser.add_argument("--baseline-seconds", type=float, default=30.0,
-                        help="unloaded run length (s)")
+    parser.add_argument("--seconds", type=float, default=60.0,
+                        help="loaded run in the RT process (s)")
+    parser.add_argument("--thread-seconds", type=float, default=20.0,
+                        help="loaded run in thread mode (s)")
+    parser.add_argument("--baseline-seconds", type=float, default=15.0,
+                        help="unloaded run (s)")
     args = parser.parse_args()
     context = mp.get_context("spawn")
     parent, child = context.Pipe()
-    process = context.Process(target=serve_emulator, args=(child,), daemon=True)
-    process.start()
+    emulator = context.Process(target=serve_emulator, args=(child,), daemon=True)
+    emulator.start()
+    rt_process: ProcessKrnx | None = None
+
+    def underruns() -> int:
+        parent.send("underruns")
+        return int(parent.recv())
+
     try:
         host, port = parent.recv()
+        platform = platform_jitter(10.0)
+        report("platform (bare timer loop)", platform, None, None)
         krnx = EmulatorKrnx(host, port)
         krnx.open()
-        baseline, base_underruns = stream_once(krnx, back_and_forth(args.baseline_seconds))
-        report("unloaded", baseline, base_underruns, None)
+        unloaded = stream_once(krnx, back_and_forth(args.baseline_seconds))
+        report("unloaded, thread", unloaded, underruns(), platform, "platform")
+        krnx.close()
         with tempfile.TemporaryDirectory() as tmp:
             load = VisionAndRecordingLoad(Path(tmp))
             load.start()
             time.sleep(0.5)
             started = time.monotonic()
-            loaded, loaded_underruns = stream_once(krnx, back_and_forth(args.seconds))
+            rt_process = ProcessKrnx(functools.partial(EmulatorKrnx, host, port))
+            rt_process.open()
+            loaded = stream_once(rt_process, back_and_forth(args.seconds))
+            report("under load, RT process", loaded, underruns(), unloaded, "unloaded")
+            rt_process.close()
+            krnx.open()
+            threaded = stream_once(krnx, back_and_forth(args.thread_seconds))
+            report("under load, thread", threaded, underruns(), unloaded, "unloaded")
+            krnx.close()
             frames = load.stop()
             elapsed = time.monotonic() - started
-            size = load.path.stat().st_size
-        report("under load", loaded, loaded_underruns, baseline)
-        print(f"  load: {frames / elapsed:.0f} frames/s of {ROI[1]}×{ROI[0]} Mono8 through"
-              f" blur+Sobel+fit and MCAP/lz4 ({size / 1e6:.0f} MB written)")
-        krnx.close()
+            size = load.bytes_written
+        print(f"load: {frames / elapsed:.0f} frames/s of {ROI[1]}×{ROI[0]} Mono8 through"
+              f" blur+Sobel+fit and MCAP/lz4 ({size / 1e6 / elapsed:.0f} MB/s of frames written)")
     finally:
+        if rt_process is not None:
+            rt_process.close()
         parent.send("stop")
-        process.join(timeout=5)
+        emulator.join(timeout=5)
     return 0
 
 

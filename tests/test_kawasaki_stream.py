@@ -257,3 +257,22 @@ async def test_robot_config_validates_its_axis() -> None:
 
 def test_home_joints_are_the_emulator_default() -> None:
     assert EmulatorConfig().home_joints == HOME_JOINTS
+
+
+async def test_rt_process_streams_and_relays_typed_faults(emulator: Emulator) -> None:
+    """The KRNX client and the streamer in a child process: same results, same fault types."""
+    async with Robot.for_emulator(emulator, rt_process=True) as robot:
+        start = await robot.pose()
+        done = await robot.run(cycloid(0.03, 0.3), start).wait()
+        assert done.completed and done.samples_sent == done.samples_total
+        assert [r.seq for r in emulator.received_samples()] == list(done.seqs)
+        target = start.translated(0.03 * AXIS)
+        async with asyncio.timeout(3):
+            while (here := await robot.pose()).distance_to(target) > 1e-5:
+                await asyncio.sleep(0.01)
+        async with robot.run(cycloid(-0.03, 0.6), here) as trial:
+            async for fb in trial:
+                if fb.sent >= 30 and not emulator.model.estop:
+                    emulator.press_estop()
+        assert trial.result is not None and isinstance(trial.result.fault, RtcSwitchOffError)
+        assert trial.result.fault.error_code == EmulatorError.EMERGENCY_STOP

@@ -5,8 +5,21 @@ from __future__ import annotations
 from drivers.kawasaki.krnx_codes import describe
 
 
+def _rebuild(cls: type[KawasakiError], args: tuple[object, ...],
+             state: dict[str, object]) -> KawasakiError:
+    error = cls.__new__(cls)
+    error.args = args
+    error.__dict__.update(state)
+    return error
+
+
 class KawasakiError(Exception):
     """Base class of every fault raised by `drivers.kawasaki`."""
+
+    def __reduce__(self) -> tuple[object, ...]:
+        # subclasses take their own constructor arguments: rebuild from args and attributes,
+        # so faults cross a process boundary (the RT process) intact
+        return (_rebuild, (type(self), self.args, dict(self.__dict__)))
 
 
 class ProtocolError(KawasakiError):

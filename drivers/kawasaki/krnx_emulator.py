@@ -7,9 +7,9 @@ reads happen inside the calls (no background thread): every call first drains wh
 A closed connection is reported at the next call as KRNX_E_RT_NOTCONNECT; cyclic data older than
 `stale_after` seconds (a stalled controller, a silent link) as KRNX_E_RT_TIMEOUT.
 
-`get_rtc_buffer_length` is the FIFO length of the latest cyclic data plus the samples sent after
-that tick (the emulator shares this host's monotonic clock), so a late state frame never makes
-the streamer overfill the FIFO.
+`get_rtc_buffer_length` counts the samples sent and not yet applied (the cyclic data carries the
+seq of the last sample applied), so samples still in transit count as queued and a late state
+frame never makes the streamer overfill the FIFO.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ class EmulatorKrnx(KrnxApi):
         self._comp_limit = [math.inf] * ARM_AXES
         self._primed: tuple[float, ...] | None = None
         self._last_sent = (0.0,) * ARM_AXES
-        self._send_times: deque[int] = deque(maxlen=64)
+        self._unapplied: deque[int] = deque(maxlen=1024)  # seqs sent, not yet applied
 
     # --- connection --------------------------------------------------------------------
 
@@ -122,6 +122,7 @@ class EmulatorKrnx(KrnxApi):
             self._request("old_comp_clear", {"robot": robot})
             self._last_sent = (0.0,) * ARM_AXES
             self._primed = None
+            self._unapplied.clear()
 
     def xyzoat_to_joint(self, robot: int, xyzoat: Sequence[float],
                         old_joint: Sequence[float]) -> tuple[float, ...]:
@@ -173,13 +174,15 @@ class EmulatorKrnx(KrnxApi):
                 self._lost()
                 raise KrnxError("krnx_SendRtcCompData", KrnxCode.E_RT_SEND, str(exc)) from None
             self._last_sent, self._primed = self._primed, None
-            self._send_times.append(time.monotonic_ns())
+            self._unapplied.append(seq & 0xFFFF)
 
     def get_rtc_buffer_length(self, robot: int) -> int:
         with self._lock:
             state = self._fresh_state("krnx_GetRtcBufferLength", robot)
-            in_flight = sum(1 for t in self._send_times if t > state.t_ns)
-            return state.buffer_length + in_flight
+            if state.last_seq in self._unapplied:
+                while self._unapplied.popleft() != state.last_seq:
+                    pass
+            return max(state.buffer_length, len(self._unapplied))
 
     def get_rtc_switch(self, robot: int) -> bool:
         return self._fresh_state("krnx_GetRtcSwitch", robot).rtc_switch

@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import threading
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from typing import Self
+from typing import Any, Self
 
 import numpy as np
 import structlog
@@ -34,8 +35,9 @@ from drivers.kawasaki.faults import (
     StreamFault,
 )
 from drivers.kawasaki.krnx import KrnxApi, RtcInfo
-from drivers.kawasaki.planning import check_recipe, plan_stream, unit_axis
+from drivers.kawasaki.planning import StreamPlan, check_recipe, plan_stream, unit_axis
 from drivers.kawasaki.pose import Pose
+from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.kawasaki.streamer import Feedback, StepLimits, Streamer, StreamResult, StreamStatus
 from drivers.kawasaki.timing import TimingStats
 from plans.recipe import Limits, Recipe
@@ -109,8 +111,10 @@ class Robot:
         unit_axis(self.config.axis)
 
     @classmethod
-    def for_emulator(cls, emulator: object, config: RobotConfig | None = None) -> Robot:
-        """A robot wired to an in-process `Emulator`'s loopback ports."""
+    def for_emulator(cls, emulator: object, config: RobotConfig | None = None, *,
+                     rt_process: bool = False) -> Robot:
+        """A robot wired to an in-process `Emulator`'s loopback ports; with `rt_process`, the
+        KRNX client and the streamer run in a child process (`ProcessKrnx`)."""
         from drivers.kawasaki.emulator import Emulator
         from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 
@@ -118,7 +122,10 @@ class Robot:
             raise TypeError("emulator must be a started drivers.kawasaki.emulator.Emulator")
         command = CommandClient(*emulator.command_address,
                                 backoff=Backoff(initial=0.02, maximum=0.5))
-        return cls(command, EmulatorKrnx(*emulator.rtc_address), config)
+        host, port = emulator.rtc_address
+        krnx: KrnxApi = (ProcessKrnx(functools.partial(EmulatorKrnx, host, port)) if rt_process
+                         else EmulatorKrnx(host, port))
+        return cls(command, krnx, config)
 
     async def __aenter__(self) -> Self:
         await self.connect()
@@ -207,6 +214,8 @@ class TrialRun:
     def abort(self) -> None:
         if self._streamer is not None:
             self._streamer.stop()
+        elif isinstance(self.robot.krnx, ProcessKrnx):
+            self.robot.krnx.stop_stream()
 
     async def wait(self) -> RunResult:
         """Run to the end, discarding the feedback, and return the result."""
@@ -226,30 +235,29 @@ class TrialRun:
         motion = await asyncio.to_thread(krnx.get_cur_motion_data_ex, number)
         self._check_start_pose(Pose.from_krnx(motion.xyzoat))
         base = motion.ang_ref
-        plan = await asyncio.to_thread(plan_stream, krnx, self.recipe, self.start_pose,
-                                       config.axis, base, robot=number)
+        if isinstance(krnx, ProcessKrnx):
+            plan = await asyncio.to_thread(krnx.plan, self.recipe, self.start_pose,
+                                           config.axis, base, number)
+        else:
+            plan = await asyncio.to_thread(plan_stream, krnx, self.recipe, self.start_pose,
+                                           config.axis, base, robot=number)
         await asyncio.to_thread(self._prepare_rtc)
         await command.rtc_start()
         thread: threading.Thread | None = None
         try:
             await self._wait_for_rtc_switch()
             loop = asyncio.get_running_loop()
-            queue: asyncio.Queue[Feedback | StreamResult] = asyncio.Queue()
-            self._streamer = Streamer(
-                krnx, plan, depth=config.buffer_depth, step_limits=config.step_limits(),
-                robot=number, on_feedback=lambda fb: loop.call_soon_threadsafe(queue.put_nowait,
-                                                                               fb))
-            streamer = self._streamer
-            thread = threading.Thread(
-                target=lambda: loop.call_soon_threadsafe(queue.put_nowait, streamer.run()),
-                name="kawasaki-rt", daemon=True)
+            queue: asyncio.Queue[Feedback | StreamResult | BaseException] = asyncio.Queue()
+            thread = threading.Thread(target=self._stream_worker, args=(plan, loop, queue),
+                                      name="kawasaki-rt", daemon=True)
             thread.start()
-            while not isinstance(item := await queue.get(), StreamResult):
+            while isinstance(item := await queue.get(), Feedback):
                 yield item
+            if isinstance(item, BaseException):
+                raise item
             stream = item
-        except BaseException:  # the consumer broke off, or was cancelled: stop, then hold
-            if self._streamer is not None:
-                self._streamer.stop()
+        except BaseException:  # the consumer broke off, was cancelled, or the relay failed
+            self.abort()
             if thread is not None:
                 await asyncio.to_thread(thread.join, 1.0)
             await self._hold()
@@ -266,6 +274,25 @@ class TrialRun:
                                 samples_sent=stream.samples_sent, samples_total=plan.n_samples,
                                 timing=stream.timing, send_times_ns=stream.send_times_ns,
                                 seqs=stream.seqs, start_pose=self.start_pose, end_pose=end_pose)
+
+    def _stream_worker(self, plan: StreamPlan, loop: asyncio.AbstractEventLoop,
+                       queue: asyncio.Queue[Feedback | StreamResult | BaseException]) -> None:
+        """The RT stream, in this thread (`Streamer`) or in the RT process (`ProcessKrnx`)."""
+        config, krnx = self.robot.config, self.robot.krnx
+
+        def post(item: Feedback | StreamResult | BaseException) -> None:
+            loop.call_soon_threadsafe(queue.put_nowait, item)
+
+        options: dict[str, Any] = {"depth": config.buffer_depth,
+                                   "step_limits": config.step_limits(), "robot": config.robot}
+        try:
+            if isinstance(krnx, ProcessKrnx):
+                post(krnx.stream(plan, on_feedback=post, **options))
+            else:
+                self._streamer = Streamer(krnx, plan, on_feedback=post, **options)
+                post(self._streamer.run())
+        except BaseException as exc:  # relayed to the consumer, raised there
+            post(exc)
 
     def _check_start_pose(self, actual: Pose) -> None:
         config = self.robot.config

@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Protocol
 
 import numpy as np
 import structlog
@@ -47,6 +48,15 @@ from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.timing import TimingStats
 
 SEQ_MASK = 0xFFFF
+
+
+class _StopFlag(Protocol):
+    """threading.Event or multiprocessing.Event."""
+
+    def is_set(self) -> bool: ...
+
+    def set(self) -> None: ...
+
 log = structlog.get_logger(__name__)
 
 
@@ -109,7 +119,8 @@ class Streamer:
                  step_limits: StepLimits = StepLimits(), robot: int = 0, first_seq: int = 0,
                  max_burst: int = 2, drain_cycles: int = 250, spin: float = 0.0003,
                  switch_interval: float | None = 0.0002, realtime_priority: int | None = 50,
-                 on_feedback: Callable[[Feedback], None] | None = None) -> None:
+                 on_feedback: Callable[[Feedback], None] | None = None,
+                 stop_event: _StopFlag | None = None) -> None:
         if not 1 <= depth <= 100:
             raise ValueError(f"depth = {depth} must be in 1…100")
         if not 1 <= max_burst <= 10:
@@ -127,7 +138,7 @@ class Streamer:
         self.realtime = False  # whether SCHED_FIFO was granted to the streaming thread
         self.on_feedback = on_feedback
         self._seq = first_seq
-        self._stop = threading.Event()
+        self._stop: _StopFlag = stop_event or threading.Event()
         self._thread: threading.Thread | None = None
         self._result: StreamResult | None = None
         self._record = _Record()

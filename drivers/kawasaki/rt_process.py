@@ -1,0 +1,196 @@
+"""The KRNX connection and the RT streamer in a child process of their own.
+
+In one process the streamer thread competes for the GIL with everything else (the event loop,
+vision, the recorder). `ProcessKrnx` moves the KRNX connection into a child process, which also
+runs the stream, so only that process's interpreter serves the 4 ms loop. It is a `KrnxApi`: the
+cold calls are forwarded over a pipe; `stream()` runs a `Streamer` in the child and relays its
+feedback.
+
+    krnx = ProcessKrnx(functools.partial(CtypesKrnx, "/opt/krnx/libkrnx.so", "192.168.0.2"))
+
+The factory must be picklable (a class and its arguments): the child is started with `spawn`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import threading
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from typing import Any
+
+from drivers.kawasaki.faults import KrnxError
+from drivers.kawasaki.krnx import KrnxApi, MotionData, PanelInfo, RtcInfo
+from drivers.kawasaki.krnx_codes import KrnxCode
+from drivers.kawasaki.planning import StreamPlan, plan_stream
+from drivers.kawasaki.pose import Pose
+from drivers.kawasaki.streamer import Feedback, Streamer, StreamResult
+from plans.recipe import Recipe
+
+KrnxFactory = Callable[[], KrnxApi]
+
+
+def _child(factory: KrnxFactory, conn: Connection, stop: Any) -> None:
+    """The child's loop: one request, one answer; 'stream' answers with feedback, then done."""
+    krnx = factory()
+    while True:
+        try:
+            request = conn.recv()
+        except EOFError:
+            return
+        name, args, kwargs = request
+        if name == "exit":
+            return
+        try:
+            if name == "plan":
+                conn.send(("ok", plan_stream(krnx, *args, **kwargs)))
+            elif name == "stream":
+                stop.clear()
+                streamer = Streamer(krnx, *args, stop_event=stop,
+                                    on_feedback=lambda fb: conn.send(("feedback", fb)), **kwargs)
+                conn.send(("done", streamer.run()))
+            else:
+                conn.send(("ok", getattr(krnx, name)(*args, **kwargs)))
+        except Exception as exc:  # sent to the parent, raised there
+            conn.send(("error", exc))
+
+
+class ProcessKrnx(KrnxApi):
+    def __init__(self, factory: KrnxFactory, *, timeout: float = 5.0) -> None:
+        self.factory = factory
+        self.timeout = timeout
+        self._context = mp.get_context("spawn")
+        self._conn: Connection | None = None
+        self._process: mp.process.BaseProcess | None = None
+        self._stop = self._context.Event()
+        self._lock = threading.Lock()
+
+    # --- process lifecycle ---------------------------------------------------------------
+
+    def _ensure_process(self) -> Connection:
+        if self._process is None or not self._process.is_alive():
+            parent, child = self._context.Pipe()
+            self._process = self._context.Process(
+                target=_child, args=(self.factory, child, self._stop), name="kawasaki-rt",
+                daemon=True)
+            self._process.start()
+            child.close()
+            self._conn = parent
+        assert self._conn is not None
+        return self._conn
+
+    def _call(self, name: str, *args: Any) -> Any:
+        with self._lock:
+            conn = self._ensure_process()
+            conn.send((name, args, {}))
+            if not conn.poll(self.timeout):
+                raise KrnxError(f"krnx {name}", KrnxCode.E_TIMEOUT,
+                                f"the RT process did not answer within {self.timeout} s")
+            kind, value = conn.recv()
+        if kind == "error":
+            raise value
+        return value
+
+    def open(self) -> None:
+        self._call("open")
+
+    def close(self) -> None:
+        if self._process is None:
+            return
+        try:
+            self._call("close")
+        finally:
+            with self._lock:
+                if self._conn is not None:
+                    self._conn.send(("exit", (), {}))
+                    self._conn.close()
+                    self._conn = None
+                self._process.join(timeout=2.0)
+                if self._process.is_alive():
+                    self._process.terminate()
+                self._process = None
+
+    # --- the stream ----------------------------------------------------------------------
+
+    def stream(self, plan: StreamPlan, on_feedback: Callable[[Feedback], None] | None = None,
+               **streamer_options: Any) -> StreamResult:
+        """Run a `Streamer` over `plan` in the child (blocking); relay feedback as it comes."""
+        with self._lock:
+            conn = self._ensure_process()
+            conn.send(("stream", (plan,), streamer_options))
+            while True:
+                kind, value = conn.recv()
+                if kind == "feedback":
+                    if on_feedback is not None:
+                        on_feedback(value)
+                elif kind == "done":
+                    return value
+                else:
+                    raise value
+
+    def plan(self, recipe: Recipe, start_pose: Pose, axis: Sequence[float],
+             base_joints: Sequence[float], robot: int = 0) -> StreamPlan:
+        """`plan_stream` run in the child, next to the KRNX connection (its IK calls)."""
+        with self._lock:
+            conn = self._ensure_process()
+            conn.send(("plan", (recipe, start_pose, tuple(axis), tuple(base_joints)),
+                       {"robot": robot}))
+            kind, value = conn.recv()
+        if kind == "error":
+            raise value
+        return value  # type: ignore[no-any-return]
+
+    def stop_stream(self) -> None:
+        """Ask the child's streamer for a controlled stop at its next cycle."""
+        self._stop.set()
+
+    # --- forwarded calls -----------------------------------------------------------------
+
+    def set_rtc_info(self, info: RtcInfo) -> None:
+        self._call("set_rtc_info", info)
+
+    def set_rtc_comp_mask(self, robot: int, mask: int) -> None:
+        self._call("set_rtc_comp_mask", robot, mask)
+
+    def old_comp_clear(self, robot: int) -> None:
+        self._call("old_comp_clear", robot)
+
+    def prime_rtc_comp_data(self, robot: int, comp: Sequence[float]) -> None:
+        self._call("prime_rtc_comp_data", robot, list(comp))
+
+    def send_rtc_comp_data(self, seq: int) -> None:
+        self._call("send_rtc_comp_data", seq)
+
+    def get_rtc_buffer_length(self, robot: int) -> int:
+        return int(self._call("get_rtc_buffer_length", robot))
+
+    def get_rtc_switch(self, robot: int) -> bool:
+        return bool(self._call("get_rtc_switch", robot))
+
+    def get_cur_error_info(self, robot: int) -> int:
+        return int(self._call("get_cur_error_info", robot))
+
+    def get_cur_motion_data_ex(self, robot: int) -> MotionData:
+        return self._call("get_cur_motion_data_ex", robot)  # type: ignore[no-any-return]
+
+    def get_panel_info(self, robot: int) -> PanelInfo:
+        return self._call("get_panel_info", robot)  # type: ignore[no-any-return]
+
+    def xyzoat_to_joint(self, robot: int, xyzoat: Sequence[float],
+                        old_joint: Sequence[float]) -> tuple[float, ...]:
+        return tuple(self._call("xyzoat_to_joint", robot, list(xyzoat), list(old_joint)))
+
+    def joint_to_xyzoat(self, robot: int, joint: Sequence[float]) -> tuple[float, ...]:
+        return tuple(self._call("joint_to_xyzoat", robot, list(joint)))
+
+    def execute(self, robot: int, program: str, exec_num: int = 1, step_num: int = 0) -> None:
+        self._call("execute", robot, program, exec_num, step_num)
+
+    def ereset(self, robot: int) -> None:
+        self._call("ereset", robot)
+
+    def hold(self, robot: int) -> None:
+        self._call("hold", robot)
+
+    def kill(self, robot: int) -> None:
+        self._call("kill", robot)
