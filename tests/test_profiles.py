@@ -30,7 +30,8 @@ DT = DEFAULT_LIMITS.dt
 
 
 def assert_valid_motion(recipe: Recipe, distance: float, limits: Limits = DEFAULT_LIMITS):
-    """Hits the distance exactly, rests at both ends, s/v/a integrate exactly, within limits."""
+    """Hits the distance exactly, rests at both ends, s/v/a integrate exactly, within limits,
+    and its meta makes the same profile again."""
     s, v, a = recipe.arrays
     assert s[-1] == distance
     assert s[0] == v[0] == a[0] == v[-1] == a[-1] == 0.0
@@ -117,7 +118,7 @@ def test_raising_j_max_gives_a_strict_step():
     ({"distance": 0.6, "duration": 1.2, "accel_fraction": 0.05}, "raise accel_fraction"),
     ({"distance": 0.6, "duration": 0.6}, "a_max"),
     ({"distance": 0.6, "duration": 1.201}, "whole number"),
-    ({"distance": 0.0, "duration": 1.2}, "non-zero"),
+    ({"distance": 0.0, "duration": 1.2}, "at least 1e-06 m"),
     ({"distance": 0.9, "duration": 2.0}, "workspace_length"),
     ({"distance": math.nan, "duration": 1.2}, "finite"),
     ({"distance": 0.05, "duration": 1.2}, "too short to reach a_max"),
@@ -225,3 +226,32 @@ def test_rebuild_keeps_mirroring_and_refuses_shaped_recipes():
     assert rebuild(recipe.mirrored()).distance == -0.5
     with pytest.raises(ValueError, match="already shaped"):
         rebuild(shape(recipe, zv(19.0, 0.03)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(kind=st.sampled_from(["trapezoid", "trapezoid-limits", "scurve", "cycloidal", "harmonic",
+                             "poly345", "poly4567", "spline", "impulsive"]),
+       distance=st.floats(-0.8, 0.8), steps=st.integers(2, 1000), fraction=st.floats(0.01, 0.5),
+       tau=st.floats(0.05, 0.95), sigma=st.floats(-0.5, 1.5))
+def test_any_request_gives_a_valid_recipe_or_a_named_refusal(kind, distance, steps, fraction,
+                                                             tau, sigma):
+    duration = steps * DT
+    builders = {
+        "trapezoid": lambda: trapezoid(distance, duration, fraction),
+        "trapezoid-limits": lambda: trapezoid(distance, duration),
+        "scurve": lambda: scurve(distance, duration if steps % 2 else None),
+        "cycloidal": lambda: cycloidal(distance, duration),
+        "harmonic": lambda: harmonic(distance, duration),
+        "poly345": lambda: poly345(distance, duration),
+        "poly4567": lambda: poly4567(distance, duration),
+        "spline": lambda: spline(distance, duration, [(tau, sigma)]),
+        "impulsive": lambda: impulsive(distance, duration, [1.0, -sigma, -1.0]),
+    }
+    try:
+        recipe = builders[kind]()
+    except ValueError as exc:
+        assert any(word in str(exc) for word in (
+            "a_max", "v_max", "j_max", "jerk", "workspace_length", "distance", "duration",
+            "accel_fraction", "too short")), str(exc)
+        return
+    assert_valid_motion(recipe, distance)

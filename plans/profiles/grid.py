@@ -31,9 +31,14 @@ def sample_count(duration: float, dt: float) -> int:
     return n
 
 
+MIN_DISTANCE = 1e-6
+"""Shortest move a generator makes (m): below a micrometre the arm cannot tell."""
+
+
 def check_distance(distance: float, limits: Limits) -> None:
-    if not (math.isfinite(distance) and distance != 0):
-        raise ValueError(f"distance must be a non-zero finite length (m), got {distance!r}")
+    if not (math.isfinite(distance) and abs(distance) >= MIN_DISTANCE):
+        raise ValueError(f"distance must be a finite length of at least {MIN_DISTANCE:g} m "
+                         f"either way, got {distance!r}")
     if abs(distance) > limits.workspace_length:
         raise ValueError(f"distance = {distance:g} m exceeds workspace_length = "
                          f"{limits.workspace_length:g} m")
@@ -59,7 +64,11 @@ def close(a: FloatArray, dt: float, distance: float) -> FloatArray:
     bump = np.sin(np.pi * np.arange(n + 1) / n) ** 2
     s_a, v_a = (x[-1] for x in integrate(a, dt))
     s_b, v_b = (x[-1] for x in integrate(bump, dt))
-    c, beta = np.linalg.solve([[v_a, v_b], [s_a, s_b]], [0.0, distance])
+    system = np.array([[v_a, v_b], [s_a, s_b]])
+    if not abs(np.linalg.det(system)) > 1e-12 * np.abs(system).max() ** 2:
+        raise ValueError(f"a duration of {n * dt:g} s is too short to sample this profile on "
+                         f"the {dt:g} s grid")
+    c, beta = np.linalg.solve(system, [0.0, distance])
     out = c * a + beta * bump
     out[[0, -1]] = 0.0  # exact rest; both terms vanish there up to rounding anyway
     return out

@@ -81,7 +81,7 @@ def trapezoid(distance: float, duration: float, accel_fraction: float | None = N
     params = {"distance": distance, "duration": duration, "accel_fraction": t_acc / duration,
               "jerk": None if step else j, "step": step}
     a = sign * profile(t_acc, peak)
-    resolved = {"mode": mode, "peak_accel": peak, "ramp_time": ramp(peak),
+    resolved = {"mode": mode, "peak_accel": float(np.max(np.abs(a))), "ramp_time": ramp(peak),
                 "peak_velocity": float(np.max(np.abs(integrate(a, limits.dt)[1])))}
     return finish(name or f"trapezoid-{round(duration * 1e3)}ms", a, generator="trapezoid",
                   params=params, limits=limits, settle_s=settle_s, resolved=resolved)
@@ -101,11 +101,28 @@ def _peak_for_fraction(d: float, duration: float, t_acc: float, j: float,
     v = d / (duration - t_acc)
     if math.isinf(j):
         return v / t_acc * d / reach(v / t_acc)
+    top = j * t_acc / 2  # beyond this peak the ramps meet: a triangle no higher than this
     if t_acc**2 < 4 * v / j:
         raise ValueError(f"an acceleration phase of {t_acc:.4f} s cannot reach {v:.4g} m/s at "
                          f"jerk {j:g} m/s³; raise accel_fraction or jerk")
-    top = j * t_acc / 2  # beyond this peak the ramps overlap and the distance falls again
-    return brentq(lambda p: reach(p) - d, 1e-12, top, xtol=1e-15, rtol=1e-15)
+    # Near `top` the sampled distance need not grow with the peak, so bracket the root just
+    # above the continuous solution rather than at `top`.
+    continuous = j / 2 * (t_acc - math.sqrt(t_acc**2 - 4 * v / j))
+    for upper in (*(min(top, continuous * k) for k in (1.01, 1.05, 1.2)), top):
+        gap = reach(upper) - d
+        if gap >= -1e-12 * d:
+            break
+    else:
+        raise ValueError(f"an acceleration phase of {t_acc:.4f} s cannot reach {v:.4g} m/s at "
+                         f"jerk {j:g} m/s³ once sampled; raise accel_fraction "
+                         f"or jerk")
+    if gap <= 0:
+        # No sample falls on the plateau, so the sampled profile no longer depends on the peak:
+        # this one covers the distance to rounding, and the closure removes the rest.
+        return upper
+    # A zero peak covers nothing (and would make zero-length ramps), so it is the bracket's end.
+    return brentq(lambda p: (reach(p) if p > 0 else 0.0) - d, 0.0, upper, xtol=1e-15,
+                  rtol=1e-15)
 
 
 def _fraction_for_peak(d: float, duration: float, peak: float, t_ramp: float,
@@ -178,7 +195,11 @@ def scurve(distance: float, duration: float | None = None, *, v_max: float | Non
         stretch = n * dt / optimal
         a = double_pulse(sample_times(n, dt), n * dt, (2 * t_j + t_a) * stretch, t_j * stretch,
                          peak / stretch**2)
-        return a * d / end_position(a, dt)
+        reach = end_position(a, dt)
+        if not reach > 0:
+            raise ValueError(f"a duration of {n * dt:g} s is too short to sample the S-curve "
+                             f"on the {dt:g} s grid")
+        return a * d / reach
 
     if duration is None:
         # Sampling moves the distance by O(dt²); if closing it back needs more than the slack
