@@ -37,7 +37,8 @@ def test_inverse_kinematics_inverts_forward_kinematics(offset: list[float]) -> N
     joints = np.array(HOME_JOINTS) + np.array(offset)
     pose = ARM.forward(joints)
     solved = ARM.inverse(pose, near=joints)
-    assert solved == pytest.approx(tuple(joints), abs=1e-7)
+    # O, A, T near A = 180° keep O + T only below sin A = 1e-6 (pose.matrix_to_zyz): ≤ 1e-6 rad
+    assert solved == pytest.approx(tuple(joints), abs=3e-6)
     again = ARM.forward(solved)
     assert again.distance_to(pose) < 1e-12 and again.orientation_error(pose) < 1e-6
 

@@ -1,1 +1,16 @@
-"""The Kawasaki MC004N / F60 driver: AS command channel, KRNX RTC stream and its emulator."""
+"""The Kawasaki MC004N / F60 driver: AS command channel, KRNX RTC stream and its emulator.
+
+    robot.Robot            the async facade the scheduler uses (connect, status, pose, home,
+                           reset, run(recipe, start_pose))
+    pose.Pose              SI pose (m, rad); XYZOAT conversions at the boundary
+    command_client         asyncio client of the AS command channel (PROTOCOL.md §1)
+    protocol               that channel's line codec
+    krnx.KrnxApi           the KRNX calls, with two implementations:
+      krnx_ctypes            libkrnx through ctypes (lab)
+      krnx_emulator          client of the emulator's RTC endpoint (simulation, tests)
+    rt_process.ProcessKrnx KRNX and the streamer in a child process of their own
+    planning               recipe check and IK planning before a trial
+    streamer.Streamer      the 4 ms loop (PROTOCOL.md §2)
+    emulator.Emulator      the loopback F60 (PROTOCOL.md §3)
+    faults                 typed exceptions
+"""

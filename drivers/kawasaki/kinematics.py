@@ -2,7 +2,8 @@
 
 The model is an anthropomorphic arm with a spherical wrist, sized like the MC004N (reach about
 0.5 m). It is not the MC004N's real geometry; what matters is that IK and FK are exact inverses,
-so a Cartesian recipe turned into joints and back lands where it started.
+so a Cartesian recipe turned into joints and back lands where it started (to rounding, and to
+1e-6 rad of orientation where O, A, T degenerate at A = 0° or 180°, see `pose.matrix_to_zyz`).
 
     J1 rotates about the base z axis; J2 (shoulder) and J3 (elbow) tilt the arm in its vertical
     plane, measured from the vertical; J4, J5, J6 are a Z-Y-Z wrist.

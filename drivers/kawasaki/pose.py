@@ -123,7 +123,7 @@ def matrix_to_zyz(rotation: FloatArray, first_hint: float = 0.0) -> tuple[float,
     r = rotation
     sin_second = math.hypot(r[0, 2], r[1, 2])
     second = math.atan2(sin_second, r[2, 2])
-    if sin_second < 1e-9:
+    if sin_second < 1e-6:  # also catches a float32 π (KRNX data), where sin ≈ 9e-8
         first = first_hint
         if r[2, 2] > 0:  # R = Rz(first + third)
             third = math.atan2(r[1, 0], r[0, 0]) - first

@@ -20,7 +20,7 @@ import functools
 import threading
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
 import numpy as np
 import structlog
@@ -41,6 +41,9 @@ from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.kawasaki.streamer import Feedback, StepLimits, Streamer, StreamResult, StreamStatus
 from drivers.kawasaki.timing import TimingStats
 from plans.recipe import Limits, Recipe
+
+if TYPE_CHECKING:
+    from drivers.kawasaki.emulator import Emulator
 
 log = structlog.get_logger(__name__)
 
@@ -111,15 +114,12 @@ class Robot:
         unit_axis(self.config.axis)
 
     @classmethod
-    def for_emulator(cls, emulator: object, config: RobotConfig | None = None, *,
+    def for_emulator(cls, emulator: Emulator, config: RobotConfig | None = None, *,
                      rt_process: bool = False) -> Robot:
         """A robot wired to an in-process `Emulator`'s loopback ports; with `rt_process`, the
         KRNX client and the streamer run in a child process (`ProcessKrnx`)."""
-        from drivers.kawasaki.emulator import Emulator
         from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 
-        if not isinstance(emulator, Emulator):
-            raise TypeError("emulator must be a started drivers.kawasaki.emulator.Emulator")
         command = CommandClient(*emulator.command_address,
                                 backoff=Backoff(initial=0.02, maximum=0.5))
         host, port = emulator.rtc_address

@@ -58,7 +58,6 @@ class Emulator:
         self._stalled = threading.Event()
         self._period_ns = self._drifted_period(self.config.drift_ppm)
         self._thread: threading.Thread | None = None
-        self.tick_times_ns: list[int] = []
 
     # --- lifecycle ---------------------------------------------------------------------
 
