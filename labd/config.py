@@ -10,11 +10,18 @@ from __future__ import annotations
 import os
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
+from drivers.ids.config import CameraConfig, Roi, SyntheticConfig
+from drivers.kawasaki.emulator.config import EmulatorConfig
+from drivers.kawasaki.robot import RobotConfig
+from drivers.twin.liquid import LiquidTruthConfig
+from labd.api.sockets import ApiConfig
+from labd.scheduler.placement import RepositionConfig, Workspace
+from labd.vision.config import QualityLimits, SubpixelTuning, VisionConfig
 from plans.models import EXAMPLE_TANK, Fluid, MSDModel, Tank
 from plans.recipe import Limits
 
@@ -32,6 +39,79 @@ class ModelConfig(BaseModel):
     g: float = Field(default=9.81, gt=0, allow_inf_nan=False, description="gravity (m/s²)")
 
 
+def _env_dir(variable: str, fallback: str) -> Path:
+    # systemd's StateDirectory=/LogsDirectory= export these; a shell run falls back to ./…
+    return Path(os.environ.get(variable, fallback).split(":")[0])
+
+
+class PathsConfig(BaseModel):
+    """Where labd keeps its journal (`state_dir/labd.db`) and its MCAP files (`data_dir`)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    state_dir: Path = Field(default_factory=lambda: _env_dir("STATE_DIRECTORY", "state"))
+    data_dir: Path = Field(
+        default_factory=lambda: _env_dir("STATE_DIRECTORY", "state") / "data")
+
+
+class RobotSection(BaseModel):
+    """The arm: `driver = "emulator"` starts the controller emulator in-process on loopback;
+    `"krnx"` drives a real F60 through the vendor's libkrnx and the AS command server."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    driver: Literal["emulator", "krnx"] = "emulator"
+    controller_host: str = Field(default="127.0.0.1", min_length=1,
+                                 description="F60 address (krnx driver)")
+    command_port: int = Field(default=49200, ge=1, le=65535,
+                              description="AS command server TCP port (krnx driver)")
+    libkrnx: Path | None = Field(default=None, description="path of the vendor's libkrnx.so")
+    home_pose_mm_deg: tuple[float, float, float, float, float, float] | None = Field(
+        default=None, description="pose positions are measured from (XYZOAT mm/deg); "
+                                  "None: the pose at start-up")
+    motion: RobotConfig = RobotConfig()
+    emulator: EmulatorConfig = EmulatorConfig()
+
+
+class SchedulerConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    autostart: bool = Field(default=True, description="take queue items as soon as labd runs")
+    workspace: Workspace = Workspace()
+    reposition: RepositionConfig = RepositionConfig()
+
+
+class RecorderConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    flush_interval_s: float = Field(default=0.1, gt=0, le=0.1, allow_inf_nan=False,
+                                    description="longest wait before data reaches the file (s)")
+    queue_mib: int = Field(default=512, ge=16, le=16384,
+                           description="per-trial write backlog before messages are dropped")
+
+
+class LogConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    json_lines: bool = Field(default=True, description="JSON for journald; False: console text")
+
+
+SIM_CAMERA = CameraConfig(
+    driver="synthetic", roi=Roi(x=0, y=400, width=640, height=400),
+    synthetic=SyntheticConfig(pixel_size_m=1e-4, surface_row_px=600.0, centre_column_px=319.5))
+"""The simulation's camera: 0.1 mm pixels, the 60 mm flask across 600 of 640 columns and ±20 mm
+of wave height in 400 rows; small enough to keep the demo light on a 2-core machine."""
+
+
+SIM_VISION = VisionConfig(
+    pixel_size_m=1e-4,
+    subpixel=SubpixelTuning(band_half_height=48),
+    quality=QualityLimits(max_abs_slope=1.0))
+"""Vision for the simulation's camera: a 48-row tracking band follows the fastest wall motion
+(≈ 20 px per frame at 0.1 mm/px) and slopes up to 1 (η = ±30 mm) are credible."""
+
+
 class Settings(BaseSettings):
     """Everything labd reads at start-up. Every value is validated; errors name the key."""
 
@@ -45,6 +125,27 @@ class Settings(BaseSettings):
     fluid: Fluid = Fluid()
     model: ModelConfig = ModelConfig()
     limits: Limits = Limits()
+    paths: PathsConfig = Field(default_factory=PathsConfig)
+    robot: RobotSection = RobotSection()
+    camera: CameraConfig = SIM_CAMERA
+    vision: VisionConfig = SIM_VISION
+    twin: LiquidTruthConfig = LiquidTruthConfig()
+    scheduler: SchedulerConfig = SchedulerConfig()
+    recorder: RecorderConfig = RecorderConfig()
+    api: ApiConfig = ApiConfig()
+    log: LogConfig = LogConfig()
+
+    @model_validator(mode="after")
+    def _one_set_of_limits(self) -> Settings:
+        # The stream layer re-checks against the same limits the submission was checked with.
+        if self.robot.motion.limits != self.limits:
+            motion = self.robot.motion.model_copy(update={"limits": self.limits})
+            object.__setattr__(self, "robot", self.robot.model_copy(update={"motion": motion}))
+        return self
+
+    @property
+    def simulated(self) -> bool:
+        return self.robot.driver == "emulator"
 
     @classmethod
     def settings_customise_sources(
@@ -72,11 +173,23 @@ def config_path(explicit: str | Path | None = None) -> Path | None:
     return SYSTEM_CONFIG if SYSTEM_CONFIG.exists() else None
 
 
+def _merged(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = (_merged(out[key], value)
+                    if isinstance(value, dict) and isinstance(out.get(key), dict) else value)
+    return out
+
+
 def load_settings(path: str | Path | None = None) -> Settings:
-    """Read and validate the configuration (see the module docstring for where it comes from)."""
+    """Read and validate the configuration (see the module docstring for where it comes from).
+
+    The simulation's camera and vision defaults are laid under the file as plain values, so a
+    file or a `LABD_CAMERA__…` variable that changes one key keeps the others."""
     resolved = config_path(path)
-    data: dict[str, Any] = {}
+    data: dict[str, Any] = {"camera": SIM_CAMERA.model_dump(mode="json"),
+                            "vision": SIM_VISION.model_dump(mode="json")}
     if resolved is not None:
         with resolved.open("rb") as f:
-            data = tomllib.load(f)
+            data = _merged(data, tomllib.load(f))
     return Settings(**data)

@@ -9,9 +9,9 @@ from collections.abc import Sequence
 from pydantic import ValidationError
 
 from labd import __version__
-from labd.cli import calibrate, emulator, model, plan, vision
+from labd.cli import calibrate, client, demo, emulator, model, plan, service, vision
 
-COMMAND_GROUPS = (model, vision, calibrate, plan, emulator)
+COMMAND_GROUPS = (service, demo, client, model, plan, vision, calibrate, emulator)
 
 
 def build_parser() -> argparse.ArgumentParser:

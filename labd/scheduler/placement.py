@@ -23,8 +23,9 @@ class Workspace(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    lower: float = Field(default=-0.05, allow_inf_nan=False, description="m from home")
-    upper: float = Field(default=0.65, allow_inf_nan=False, description="m from home")
+    # Home sits mid-travel: a 600 mm line centred on it stays inside the MC004N's reach.
+    lower: float = Field(default=-0.31, allow_inf_nan=False, description="m from home")
+    upper: float = Field(default=0.31, allow_inf_nan=False, description="m from home")
 
     @model_validator(mode="after")
     def _ordered(self) -> Workspace:

@@ -1,0 +1,171 @@
+"""`labd run`: the daemon. It owns the station, the journal, the recorder and the API.
+
+Start-up order matters for "nothing is lost": the journal records any trial a crash interrupted
+(and requeues it) and the recorder turns every `.part` file into a readable one, attached to that
+trial's result, before the API accepts a request or the arm moves. SIGTERM and SIGINT stop the
+current trial under control (it is requeued), then everything is flushed and closed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import re
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+import structlog
+import zmq
+import zmq.asyncio
+
+from drivers.ids.source import Frame
+from labd.api.events import EventPublisher
+from labd.api.handlers import Handlers
+from labd.api.server import ApiServer
+from labd.api.sockets import open_sockets
+from labd.config import Settings
+from labd.journal import AsyncJournal, Journal
+from labd.logs import configure_logging
+from labd.recorder import Recorder
+from labd.scheduler.engine import RunEngine
+from labd.scheduler.frames import FramePump
+from labd.scheduler.settle import SettleMonitor
+from labd.scheduler.trial import TrialContext
+from labd.sdnotify import Notifier
+from labd.station import Station, open_station
+from labd.vision.fit import SurfaceFit
+
+log = structlog.get_logger("labd.daemon")
+
+GIL_SWITCH_INTERVAL_S = 2e-4
+"""How long a Python thread may hold the GIL while another waits. CPython's 5 ms default would let
+the vision, recorder or emulator threads delay the 4 ms stream by more than a cycle."""
+
+ETA_EVENT_EVERY = 9
+"""Frames between live η events on PUB (20 Hz at 180 fps)."""
+
+_SEQ_IN_NAME = re.compile(r"^\d{8}T\d{6}\.\d{3}Z_(\d+)_")
+
+
+class EtaPublisher:
+    """A frame listener that publishes every n-th trusted η on the `eta` topic."""
+
+    def __init__(self, publish: EventPublisher, every: int = ETA_EVENT_EVERY) -> None:
+        self._publish, self._every, self._count = publish, every, 0
+
+    def __call__(self, frame: Frame, fit: SurfaceFit) -> None:
+        self._count += 1
+        if fit.ok and self._count % self._every == 0:
+            self._publish.publish("eta", {"frame_id": frame.frame_id, "eta_m": fit.eta_m,
+                                          "t_monotonic_ns": frame.host_time_ns})
+
+
+async def _recover(journal: AsyncJournal, recorder: Recorder) -> None:
+    """Record interrupted trials and recover their partial files, attaching each to its run."""
+    recovered = await journal.run(Journal.recover)
+    files = await asyncio.to_thread(recorder.recover)
+    by_item: dict[int, Path] = {}
+    for path in files:
+        if match := _SEQ_IN_NAME.match(path.name):
+            by_item[int(match.group(1))] = path
+    for item in recovered:
+        log.warning("trial.interrupted", item_id=item.item_id, requeued=item.requeued)
+        if (path := by_item.get(item.item_id)) is not None:
+            await journal.run(Journal.set_result_file, item.result_id, str(path))
+    for path in files:
+        log.warning("recording.recovered", path=str(path))
+
+
+def _trial_context(settings: Settings, station: Station, recorder: Recorder,
+                   events: EventPublisher, monitor: SettleMonitor | None,
+                   pump: FramePump | None) -> TrialContext:
+    return TrialContext(
+        robot=station.robot, recorder=recorder, model=settings.msd_model(),
+        limits=settings.limits, geometry=station.geometry,
+        workspace=settings.scheduler.workspace, reposition=settings.scheduler.reposition,
+        publish=events.publish, config_snapshot=settings.model_dump(mode="json"),
+        pump=pump, settle_monitor=monitor,
+        calibration=(station.extractor.calibration.model_dump(mode="json")
+                     if station.extractor.calibration is not None else None))
+
+
+async def run_daemon(settings: Settings, *, install_signals: bool = True) -> int:
+    """Run until SIGTERM/SIGINT; returns the process exit code."""
+    notifier = Notifier()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    if install_signals:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stop.set)
+    settings.paths.state_dir.mkdir(parents=True, exist_ok=True)
+    settings.paths.data_dir.mkdir(parents=True, exist_ok=True)
+
+    journal = AsyncJournal(Journal.in_state_dir(settings.paths.state_dir, limits=settings.limits))
+    recorder = Recorder(settings.paths.data_dir,
+                        flush_interval_s=settings.recorder.flush_interval_s,
+                        queue_bytes=settings.recorder.queue_mib * 2**20)
+    context = zmq.asyncio.Context()
+    tasks: list[asyncio.Task[Any]] = []
+    try:
+        await _recover(journal, recorder)
+        router, pub = open_sockets(context, settings.api)
+        events = EventPublisher(pub)
+        async with open_station(settings) as station:
+            monitor = SettleMonitor() if station.camera is not None else None
+            pump = None
+            if station.camera is not None:
+                pump = FramePump(station.camera, station.extractor)
+                pump.attach(monitor)  # type: ignore[arg-type]
+                pump.attach(EtaPublisher(events))
+            ctx = _trial_context(settings, station, recorder, events, monitor, pump)
+            engine = RunEngine(journal, ctx, events.publish)
+            handlers = Handlers(journal, engine, model=ctx.model, limits=settings.limits,
+                                events=events)
+            server = ApiServer(handlers, router, max_request_bytes=settings.api.max_request_bytes)
+            tasks = [asyncio.create_task(server.serve_forever(), name="api"),
+                     asyncio.create_task(engine.run_forever(), name="engine")]
+            if notifier.watchdog_interval_s is not None:
+                tasks.append(asyncio.create_task(notifier.watchdog(), name="watchdog"))
+            if pump is not None:
+                tasks.append(asyncio.create_task(pump.run(), name="frames"))
+            if settings.scheduler.autostart:
+                await engine.start()
+            notifier.ready()
+            log.info("daemon.ready", api=settings.api.endpoint,
+                     events=settings.api.events_endpoint, simulated=settings.simulated)
+            stopped = asyncio.create_task(stop.wait())
+            done, _ = await asyncio.wait([stopped, *tasks], return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if task is not stopped and task.exception() is not None:
+                    raise task.exception()  # type: ignore[misc]
+            notifier.stopping()
+            log.info("daemon.stopping")
+            await engine.shutdown("daemon stopping")
+            await _cancel(tasks)
+            if pump is not None:
+                pump.close()
+        await recorder.shutdown()
+        router.close()
+        pub.close()
+        return 0
+    finally:
+        await _cancel(tasks)
+        context.term()
+        journal.close()
+        notifier.close()
+
+
+async def _cancel(tasks: list[asyncio.Task[Any]]) -> None:
+    for task in tasks:
+        task.cancel()
+    for task in tasks:
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await task
+
+
+def main(settings: Settings) -> int:
+    configure_logging(settings.log.level, json=settings.log.json_lines)
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    return asyncio.run(run_daemon(settings))

@@ -1,0 +1,160 @@
+"""The run engine: takes queue items one after another and runs them, under the API's control.
+
+States: `idle` (not taking items), `running`, `pausing` (pause after the current trial),
+`paused`, `stopping` (idle after the current trial). A fault during a trial pauses the engine
+and the trial's campaign with the reason, instead of ploughing on; `resume` resets the
+controller's error and carries on. This is the `RunControl` the API drives.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Any, Literal
+
+import structlog
+from pydantic import JsonValue
+
+from drivers.kawasaki.faults import KawasakiError
+from labd.control import RunStateError
+from labd.journal import AsyncJournal, Journal
+from labd.scheduler.trial import Publish, TrialContext, TrialOutcome, TrialRunner
+
+log = structlog.get_logger("labd.engine")
+
+EngineState = Literal["idle", "running", "pausing", "paused", "stopping"]
+
+IDLE_POLL_S = 0.2
+"""How often an idle queue is looked at again (a queue.add also wakes the engine)."""
+
+
+class RunEngine:
+    """Runs the queue; implements `labd.control.RunControl`."""
+
+    def __init__(self, journal: AsyncJournal, ctx: TrialContext, publish: Publish) -> None:
+        self._journal = journal
+        self._ctx = ctx
+        self._publish = publish
+        self.state: EngineState = "idle"
+        self.reason: str | None = None
+        self._runner: TrialRunner | None = None
+        self._wake = asyncio.Event()
+        self.trials_run = 0
+        self.last_result: dict[str, Any] | None = None
+
+    # -- RunControl ------------------------------------------------------------------------
+
+    async def status(self) -> dict[str, JsonValue]:
+        runner = self._runner
+        current = None if runner is None else {
+            "item_id": runner.item.item_id, "campaign": runner.item.campaign,
+            "recipe": runner.item.recipe.name, "attempt": runner.item.attempt}
+        return {"state": self.state, "reason": self.reason, "current": current,
+                "trials_run": self.trials_run, "last": self.last_result}
+
+    async def start(self) -> None:
+        if self.state == "paused":
+            raise RunStateError(f"the run is paused ({self.reason}); use run.resume")
+        self._set("running", None)
+
+    async def stop_after_current(self) -> None:
+        if self.state in ("idle", "paused"):
+            self._set("idle", "stopped")
+        else:
+            self._set("stopping" if self._runner is not None else "idle", "stop requested")
+
+    async def pause(self, immediate: bool) -> None:
+        if self.state in ("idle", "paused"):
+            raise RunStateError(f"nothing to pause: the run is {self.state}")
+        if immediate and self._runner is not None:
+            self._runner.abort("paused immediately by operator", requeue=True)
+            self._set("paused", "paused by operator")
+        elif self._runner is not None:
+            self._set("pausing", "pause after the current trial")
+        else:
+            self._set("paused", "paused by operator")
+
+    async def resume(self) -> None:
+        if self.state not in ("paused", "pausing"):
+            raise RunStateError(f"nothing to resume: the run is {self.state}")
+        if self.state == "paused":
+            try:
+                await self._ctx.robot.reset()
+            except KawasakiError as exc:
+                raise RunStateError(
+                    f"cannot resume, the controller refuses a reset: {exc}") from exc
+            for campaign in await self._journal.run(Journal.campaigns, ["paused"]):
+                await self._journal.run(Journal.set_campaign_state, campaign.id, "queued",
+                                        "resumed")
+        self._set("running", None)
+
+    async def abort(self) -> None:
+        if self._runner is None:
+            raise RunStateError("no trial is running")
+        self._runner.abort("aborted by operator", requeue=False)
+        self._set("paused", "aborted by operator")
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def wake(self) -> None:
+        """Look at the queue now (called when items are added)."""
+        self._wake.set()
+
+    async def run_forever(self) -> None:
+        while True:
+            if self.state != "running":
+                await self._sleep()
+                continue
+            item = await self._journal.run(Journal.claim_next)
+            if item is None:
+                await self._sleep()
+                continue
+            self._runner = TrialRunner(self._ctx, item)
+            with structlog.contextvars.bound_contextvars(
+                    trial_id=item.item_id, campaign=item.campaign, recipe=item.recipe.name):
+                log.info("trial.start", attempt=item.attempt)
+                try:
+                    outcome = await self._runner.run()
+                finally:
+                    self._runner = None
+                await self._conclude(item.item_id, item.campaign_id, outcome)
+                log.info("trial.end", status=outcome.result.status, error=outcome.result.error,
+                         peak_measured_m=outcome.result.peak_eta_measured_m,
+                         peak_predicted_m=outcome.result.peak_eta_predicted_m)
+            if outcome.result.status == "failed" and outcome.fault is None:
+                await asyncio.sleep(item.policy.retry.backoff_s)
+
+    async def shutdown(self, reason: str) -> None:
+        """Abort the current trial (requeued) and wait until it has been concluded."""
+        self._set("idle", reason)
+        runner = self._runner
+        if runner is not None:
+            runner.abort(reason, requeue=True)
+            while self._runner is not None:
+                await asyncio.sleep(0.02)
+
+    async def _conclude(self, item_id: int, campaign_id: int, outcome: TrialOutcome) -> None:
+        self.trials_run += 1
+        self.last_result = outcome.result.model_dump(mode="json", exclude={"details"})
+        await self._journal.run(Journal.finish, item_id, outcome.result, requeue=outcome.requeue)
+        if outcome.fault is not None:
+            reason = f"trial {item_id} faulted: {outcome.fault}"
+            log.warning("campaign.paused", reason=reason)
+            await self._journal.run(Journal.set_campaign_state, campaign_id, "paused", reason)
+            self._set("paused", reason)
+        elif self.state == "pausing":
+            self._set("paused", "paused after the trial, as asked")
+        elif self.state == "stopping":
+            self._set("idle", "stopped after the trial, as asked")
+
+    async def _sleep(self) -> None:
+        self._wake.clear()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._wake.wait(), IDLE_POLL_S)
+
+    def _set(self, state: EngineState, reason: str | None) -> None:
+        changed = (state, reason) != (self.state, self.reason)
+        self.state, self.reason = state, reason
+        self._wake.set()
+        if changed:
+            self._publish("state", {"state": state, "reason": reason})

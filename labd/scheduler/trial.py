@@ -1,0 +1,326 @@
+"""One trial, end to end (ARCHITECTURE.md "One trial"): place it, settle, record, stream, tail,
+predict, score, and close the file.
+
+The runner raises nothing for what goes wrong on the robot or the camera during a trial: every
+outcome becomes a `TrialOutcome` whose result row goes into the journal, and whose `fault` tells
+the engine to pause the campaign.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from drivers.kawasaki.faults import KawasakiError
+from drivers.kawasaki.pose import Pose
+from drivers.kawasaki.robot import Robot, RunResult, TrialRun
+from drivers.kawasaki.streamer import Feedback
+from labd.journal.records import ClaimedItem, TrialResult
+from labd.recorder import Recorder
+from labd.recorder.trial import TrialRecording
+from labd.scheduler.capture import TrialCapture
+from labd.scheduler.frames import FramePump
+from labd.scheduler.placement import (
+    Placement,
+    PlacementError,
+    RepositionConfig,
+    Workspace,
+    place,
+    reposition_recipe,
+)
+from labd.scheduler.prediction import predict, trial_metrics
+from labd.scheduler.settle import SettleMonitor, SettleOutcome, wait_until_settled
+from plans.models import MSDModel
+from plans.recipe import Limits, Recipe
+
+log = structlog.get_logger("labd.trial")
+
+PROGRESS_EVERY = 25
+"""Feedback cycles between progress events (10 Hz at 4 ms)."""
+
+
+class Publish(Protocol):
+    def __call__(self, topic: str, body: dict[str, Any]) -> None: ...
+
+
+class PoseCheckError(KawasakiError):
+    """The arm is not where a back-to-back trial can start: off the flask axis or turned."""
+
+
+@dataclass(frozen=True)
+class StationGeometry:
+    """The flask axis (unit vector, base frame) and the home pose positions are measured from."""
+
+    axis: NDArray[np.float64]
+    home: Pose
+    position_tolerance_m: float
+    orientation_tolerance_rad: float
+
+    def along(self, pose: Pose) -> float:
+        """The projection of `pose` on the axis (m from home), unchecked."""
+        return float((pose.position - self.home.position) @ self.axis)
+
+    def position_of(self, pose: Pose) -> float:
+        """Where `pose` is along the axis (m from home); raises PoseCheckError if off it."""
+        offset = pose.position - self.home.position
+        along = float(offset @ self.axis)
+        off_axis = float(np.linalg.norm(offset - along * self.axis))
+        if off_axis > self.position_tolerance_m:
+            raise PoseCheckError(
+                f"the arm is {off_axis * 1e3:.1f} mm off the flask axis (tolerance"
+                f" {self.position_tolerance_m * 1e3:.1f} mm); home it before resuming")
+        turned = pose.orientation_error(self.home)
+        if turned > self.orientation_tolerance_rad:
+            raise PoseCheckError(
+                f"the tool is turned {np.degrees(turned):.2f}° from the home orientation"
+                f" (tolerance {np.degrees(self.orientation_tolerance_rad):.2f}°); home it")
+        return along
+
+
+@dataclass
+class TrialContext:
+    """What a trial needs from the station; built once by the daemon."""
+
+    robot: Robot
+    recorder: Recorder
+    model: MSDModel
+    limits: Limits
+    geometry: StationGeometry
+    workspace: Workspace
+    reposition: RepositionConfig
+    publish: Publish
+    config_snapshot: dict[str, Any]
+    pump: FramePump | None = None
+    settle_monitor: SettleMonitor | None = None
+    calibration: dict[str, Any] | None = None
+    last_motion_end_ns: int | None = None
+
+
+@dataclass
+class TrialOutcome:
+    result: TrialResult
+    requeue: bool = False
+    fault: Exception | None = None
+    end_position_m: float | None = None
+
+
+@dataclass
+class _Abort:
+    reason: str
+    requeue: bool
+
+
+@dataclass
+class TrialRunner:
+    """Runs one claimed item; `abort()` stops it at the next 4 ms cycle."""
+
+    ctx: TrialContext
+    item: ClaimedItem
+    _run: TrialRun | None = None
+    _abort: _Abort | None = None
+    _tail: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def abort(self, reason: str, *, requeue: bool) -> None:
+        """Controlled stop: the stream stops, the file is closed, the trial is `aborted`."""
+        if self._abort is None:
+            self._abort = _Abort(reason, requeue)
+        if self._run is not None:
+            self._run.abort()
+        self._tail.set()
+
+    async def run(self) -> TrialOutcome:
+        ctx, item = self.ctx, self.item
+        started_wall = time.time()
+        details: dict[str, Any] = {"attempt": item.attempt, "trial_index": item.trial_index}
+        try:
+            pose = await ctx.robot.pose()
+            placement = place(item.recipe, ctx.geometry.position_of(pose), ctx.workspace,
+                              alternate=item.policy.alternate)
+            details["mirrored"] = placement.mirrored
+            if placement.reposition_to is not None:
+                pose = await self._reposition(pose, placement)
+                details["repositioned_to_m"] = placement.reposition_to
+            if self._abort is not None:
+                return self._aborted_before_motion(started_wall, details)
+            settle = await wait_until_settled(item.policy.settle, monitor=ctx.settle_monitor,
+                                              model=ctx.model,
+                                              last_motion_end_ns=ctx.last_motion_end_ns)
+            details["settle"] = _settle_detail(settle)
+        except (KawasakiError, PlacementError) as exc:
+            return TrialOutcome(TrialResult(status="failed", started_at=started_wall,
+                                            finished_at=time.time(), error=str(exc),
+                                            details=details), fault=exc)
+        if self._abort is not None:
+            return self._aborted_before_motion(started_wall, details)
+        return await self._record(placement.recipe, pose, started_wall, details)
+
+    async def _reposition(self, pose: Pose, placement: Placement) -> Pose:
+        ctx = self.ctx
+        distance = placement.reposition_to - ctx.geometry.position_of(pose)  # type: ignore[operator]
+        recipe = reposition_recipe(distance, ctx.model, ctx.reposition, ctx.limits)
+        ctx.publish("trial.progress", {"item_id": self.item.item_id, "phase": "reposition",
+                                       "distance_m": distance})
+        log.info("trial.reposition", distance_m=distance, duration_s=recipe.duration)
+        self._run = ctx.robot.run(recipe, pose)
+        result = await self._run.wait()
+        self._run = None
+        ctx.last_motion_end_ns = time.monotonic_ns()
+        if not result.completed:
+            raise KawasakiError(f"reposition move stopped: {result.reason}")
+        return await ctx.robot.pose()
+
+    def _aborted_before_motion(self, started_wall: float,
+                               details: dict[str, Any]) -> TrialOutcome:
+        assert self._abort is not None
+        return TrialOutcome(TrialResult(status="aborted", started_at=started_wall,
+                                        finished_at=time.time(), error=self._abort.reason,
+                                        details=details), requeue=self._abort.requeue)
+
+    async def _record(self, recipe: Recipe, start_pose: Pose, started_wall: float,
+                      details: dict[str, Any]) -> TrialOutcome:
+        ctx, item = self.ctx, self.item
+        recording = ctx.recorder.open_trial(
+            item.campaign, item.item_id, recipe.file_stem, recipe_json=recipe.to_json(),
+            config=ctx.config_snapshot, calibration=ctx.calibration)
+        capture = TrialCapture(recording)
+        if ctx.pump is not None:
+            ctx.pump.attach(capture)
+        recording.event(time.monotonic_ns(), "started", item_id=item.item_id,
+                        recipe=recipe.name, attempt=item.attempt, mirrored=details["mirrored"])
+        ctx.publish("trial.started", {"item_id": item.item_id, "campaign": item.campaign,
+                                      "recipe": recipe.name, "duration_s": recipe.duration,
+                                      "attempt": item.attempt})
+        fault: Exception | None = None
+        result: RunResult | None = None
+        try:
+            result = await self._stream(recipe, start_pose, recording)
+            fault = result.fault
+        except KawasakiError as exc:
+            fault = exc
+        motion_end = time.monotonic_ns()
+        ctx.last_motion_end_ns = motion_end
+        aborted = self._abort is not None
+        if fault is None and not aborted:
+            recording.event(motion_end, "motion_done", samples=recipe.n_samples)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._tail.wait(), recipe.settle_s)
+        else:
+            why = self._abort.reason if self._abort is not None else str(fault)
+            recording.event(motion_end, "aborted", reason=why)
+        if ctx.pump is not None:
+            ctx.pump.detach(capture)
+
+        status = ("aborted" if self._abort is not None
+                  else "failed" if fault is not None else "done")
+        row = self._score(recipe, result, capture, recording, details)
+        error = (self._abort.reason if self._abort is not None
+                 else str(fault) if fault is not None else None)
+        recording.event(time.monotonic_ns(), "finished", status=status)
+        row.update(status=status, started_at=started_wall, finished_at=time.time(), error=error)
+        path = await asyncio.wrap_future(recording.finish(row, status))
+        row["file_path"] = str(path)
+        outcome = TrialOutcome(
+            TrialResult(**{k: row[k] for k in TrialResult.model_fields if k in row}),
+            requeue=self._abort.requeue if self._abort is not None else False,
+            fault=fault if self._abort is None else None)
+        with contextlib.suppress(KawasakiError):
+            outcome.end_position_m = ctx.geometry.position_of(await ctx.robot.pose())
+        ctx.publish("trial.finished", {"item_id": item.item_id, "status": status,
+                                       "file": str(path), **_public(row)})
+        return outcome
+
+    async def _stream(self, recipe: Recipe, start_pose: Pose,
+                      recording: TrialRecording) -> RunResult:
+        ctx = self.ctx
+        s, v, a = recipe.arrays
+        axis = ctx.geometry.axis
+        self._run = ctx.robot.run(recipe, start_pose)
+        if self._abort is not None:
+            self._run.abort()
+        try:
+            async with self._run as run:
+                async for fb in run:
+                    self._log_cycle(fb, s, v, a, axis, start_pose, recording)
+                    if fb.sent % PROGRESS_EVERY == 0:
+                        ctx.publish("trial.progress", {
+                            "item_id": self.item.item_id, "phase": "motion",
+                            "fraction": fb.sent / recipe.n_samples})
+            assert run.result is not None
+            return run.result
+        finally:
+            self._run = None
+
+    @staticmethod
+    def _log_cycle(fb: Feedback, s: NDArray[np.float64], v: NDArray[np.float64],
+                   a: NDArray[np.float64], axis: NDArray[np.float64], start: Pose,
+                   recording: TrialRecording) -> None:
+        if fb.sent > 0:
+            i = fb.sent - 1
+            pose = _pose_message(start.translated(s[i] * axis))
+            recording.setpoint(fb.t_ns, {"seq": fb.seq, "s": float(s[i]), "v": float(v[i]),
+                                         "a": float(a[i]), "pose": pose})
+        recording.feedback(fb.t_ns, {
+            "pose": _pose_message(fb.actual_pose), "buffer_length": fb.buffer_length,
+            "rtc_switch": fb.rtc_switch, "error_code": fb.error_code,
+            "seq": fb.seq if fb.seq >= 0 else None})
+
+    def _score(self, recipe: Recipe, result: RunResult | None, capture: TrialCapture,
+               recording: TrialRecording, details: dict[str, Any]) -> dict[str, Any]:
+        ctx = self.ctx
+        sent = result.samples_sent if result is not None else 0
+        _, _, a = recipe.arrays
+        if result is not None and result.send_times_ns.size:
+            start_ns = int(result.send_times_ns[0])
+        else:
+            start_ns = time.monotonic_ns()
+        prediction = predict(ctx.model, a[:max(sent, 1)], recipe.dt, start_ns, recipe.settle_s)
+        for t, eta in zip(prediction.times_ns.tolist(), prediction.eta_m.tolist(), strict=True):
+            recording.model_eta(t, {"analytic": eta})
+        times, measured = capture.measured()
+        metrics = trial_metrics(prediction, times, measured)
+        details.update(frames=capture.frames, frames_ok=len(capture.eta_m),
+                       incomplete_frames=capture.incomplete, samples_sent=sent,
+                       samples_total=recipe.n_samples)
+        if capture.truth_m:
+            truth_t = np.asarray(capture.truth_times_ns)
+            ok = np.isin(truth_t, times)
+            if ok.any():
+                error = measured - np.asarray(capture.truth_m)[ok]
+                details["vision_error_rms_m"] = float(np.sqrt(np.mean(error**2)))
+        timing = result.timing if result is not None else None
+        if timing is not None:
+            details["stream"] = {"cycles": timing.cycles, "p50_s": timing.period_error_p50,
+                                 "p99_s": timing.period_error_p99,
+                                 "max_s": timing.period_error_max,
+                                 "missed_cycles": timing.missed_cycles}
+        details["recorder"] = {"dropped": recording.stats().messages_dropped}
+        return {
+            "peak_eta_measured_m": float(np.max(np.abs(measured))) if measured.size else None,
+            "peak_eta_predicted_m": prediction.peak_m,
+            "metrics": metrics or {},
+            "frame_drops": capture.drops,
+            "stream_jitter_p99_s": timing.period_error_p99 if timing is not None else None,
+            "details": details,
+        }
+
+
+def _pose_message(pose: Pose) -> dict[str, float]:
+    x, y, z, o, a, t = pose.to_xyzoat_mm_deg()
+    return {"x_mm": x, "y_mm": y, "z_mm": z, "o_deg": o, "a_deg": a, "t_deg": t}
+
+
+def _settle_detail(outcome: SettleOutcome) -> dict[str, Any]:
+    return {"mode": outcome.mode, "waited_s": outcome.waited_s, "timed_out": outcome.timed_out}
+
+
+def _public(row: dict[str, Any]) -> dict[str, Any]:
+    keys = ("peak_eta_measured_m", "peak_eta_predicted_m", "metrics", "frame_drops",
+            "stream_jitter_p99_s", "error")
+    return {k: row.get(k) for k in keys}
