@@ -11,7 +11,7 @@ to an MCAP file with lz4 chunks. Runs, in this order:
 
 Targets: |period error| p99 < 0.5 ms, max < 2 ms, 0 missed cycles.
 
-    python benchmarks/bench_rt.py [--seconds 60] [--thread-seconds 20] [--baseline-seconds 15]
+    python benchmarks/bench_rt.py [--seconds 60] [--thread-seconds 15] [--baseline-seconds 10]
 """
 
 from __future__ import annotations
@@ -207,9 +207,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0,
                         help="loaded run in the RT process (s)")
-    parser.add_argument("--thread-seconds", type=float, default=20.0,
+    parser.add_argument("--thread-seconds", type=float, default=15.0,
                         help="loaded run in thread mode (s)")
-    parser.add_argument("--baseline-seconds", type=float, default=15.0,
+    parser.add_argument("--baseline-seconds", type=float, default=10.0,
                         help="unloaded run (s)")
     args = parser.parse_args()
     context = mp.get_context("spawn")
@@ -224,7 +224,7 @@ def main() -> int:
 
     try:
         host, port = parent.recv()
-        platform = platform_jitter(10.0)
+        platform = platform_jitter(8.0)
         report("platform (bare timer loop)", platform, None, None)
         krnx = EmulatorKrnx(host, port)
         krnx.open()
