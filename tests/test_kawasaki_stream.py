@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import time
 from collections.abc import AsyncIterator, Iterator
 
@@ -11,6 +12,7 @@ import pytest
 
 from drivers.kawasaki.emulator import Emulator, EmulatorConfig, EmulatorError
 from drivers.kawasaki.faults import (
+    KrnxError,
     LinkLostError,
     NotReadyError,
     PoseMismatchError,
@@ -20,9 +22,11 @@ from drivers.kawasaki.faults import (
 )
 from drivers.kawasaki.kinematics import HOME_JOINTS
 from drivers.kawasaki.krnx import RtcInfo
+from drivers.kawasaki.krnx_codes import KrnxCode
 from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import Robot, RobotConfig
+from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.kawasaki.streamer import Feedback, StepLimits, Streamer, StreamStatus
 from plans.recipe import Limits
 from tests.kawasaki_helpers import cycloid, joint_plan
@@ -276,3 +280,16 @@ async def test_rt_process_streams_and_relays_typed_faults(emulator: Emulator) ->
                     emulator.press_estop()
         assert trial.result is not None and isinstance(trial.result.fault, RtcSwitchOffError)
         assert trial.result.fault.error_code == EmulatorError.EMERGENCY_STOP
+
+
+def test_dead_rt_process_is_a_krnx_link_fault(emulator: Emulator) -> None:
+    krnx = ProcessKrnx(functools.partial(EmulatorKrnx, *emulator.rtc_address), timeout=2.0)
+    krnx.open()
+    assert krnx.get_rtc_switch(0) is False
+    krnx._process.kill()  # type: ignore[union-attr]
+    krnx._process.join()  # type: ignore[union-attr]
+    with pytest.raises(KrnxError) as info:
+        krnx.get_rtc_switch(0)
+    assert info.value.code in (KrnxCode.E_RT_NOTCONNECT, KrnxCode.E_RT_TIMEOUT)
+    assert "RT process died" in str(info.value)
+    krnx.close()

@@ -13,6 +13,7 @@ The factory must be picklable (a class and its arguments): the child is started 
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import threading
 from collections.abc import Callable, Sequence
@@ -28,6 +29,8 @@ from drivers.kawasaki.streamer import Feedback, Streamer, StreamResult
 from plans.recipe import Recipe
 
 KrnxFactory = Callable[[], KrnxApi]
+STARTUP_TIMEOUT = 30.0  # s for a fresh interpreter to import numpy & co. and open KRNX
+PLAN_TIMEOUT = 300.0  # s for the IK of a long recipe (one KRNX call per sample)
 
 
 def _child(factory: KrnxFactory, conn: Connection, stop: Any) -> None:
@@ -67,8 +70,16 @@ class ProcessKrnx(KrnxApi):
 
     # --- process lifecycle ---------------------------------------------------------------
 
-    def _ensure_process(self) -> Connection:
-        if self._process is None or not self._process.is_alive():
+    def _ensure_process(self, start: bool = False) -> Connection:
+        """The pipe to a live child; only `open()` (`start`) spawns a new one."""
+        if self._process is not None and not self._process.is_alive():
+            self._kill_child()
+            if not start:
+                raise KrnxError("krnx", KrnxCode.E_RT_NOTCONNECT,
+                                "the RT process died; open() starts a new one")
+        if self._process is None:
+            if not start:
+                raise KrnxError("krnx", KrnxCode.E_RT_NOTCONNECT, "not open: call open() first")
             parent, child = self._context.Pipe()
             self._process = self._context.Process(
                 target=_child, args=(self.factory, child, self._stop), name="kawasaki-rt",
@@ -79,36 +90,57 @@ class ProcessKrnx(KrnxApi):
         assert self._conn is not None
         return self._conn
 
-    def _call(self, name: str, *args: Any) -> Any:
+    def _receive(self, conn: Connection, what: str,
+                 timeout: float | None = None) -> tuple[str, Any]:
+        """The child's next message; a silent or dead child is a KRNX link fault."""
+        timeout = self.timeout if timeout is None else timeout
+        try:
+            if conn.poll(timeout):
+                return conn.recv()  # type: ignore[no-any-return]
+        except (EOFError, OSError) as exc:
+            self._kill_child()
+            raise KrnxError(what, KrnxCode.E_RT_NOTCONNECT, f"the RT process died: {exc}") \
+                from None
+        self._kill_child()
+        raise KrnxError(what, KrnxCode.E_RT_TIMEOUT,
+                        f"the RT process did not answer within {timeout} s")
+
+    def _kill_child(self) -> None:
+        if self._process is not None:
+            self._process.terminate()
+            self._process.join(timeout=2.0)
+            self._process = None
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def _call(self, name: str, *args: Any, timeout: float | None = None) -> Any:
         with self._lock:
-            conn = self._ensure_process()
+            conn = self._ensure_process(start=name == "open")
             conn.send((name, args, {}))
-            if not conn.poll(self.timeout):
-                raise KrnxError(f"krnx {name}", KrnxCode.E_TIMEOUT,
-                                f"the RT process did not answer within {self.timeout} s")
-            kind, value = conn.recv()
+            kind, value = self._receive(conn, f"krnx {name}", timeout)
         if kind == "error":
             raise value
         return value
 
     def open(self) -> None:
-        self._call("open")
+        self._call("open", timeout=STARTUP_TIMEOUT)  # the first call also starts the child
 
     def close(self) -> None:
+        """krnx_Close in the child, then end the child."""
         if self._process is None:
             return
         try:
-            self._call("close")
+            if self._process.is_alive():
+                self._call("close")
         finally:
             with self._lock:
                 if self._conn is not None:
-                    self._conn.send(("exit", (), {}))
-                    self._conn.close()
-                    self._conn = None
-                self._process.join(timeout=2.0)
-                if self._process.is_alive():
-                    self._process.terminate()
-                self._process = None
+                    with contextlib.suppress(OSError):
+                        self._conn.send(("exit", (), {}))
+                if self._process is not None:
+                    self._process.join(timeout=2.0)
+                self._kill_child()
 
     # --- the stream ----------------------------------------------------------------------
 
@@ -119,7 +151,7 @@ class ProcessKrnx(KrnxApi):
             conn = self._ensure_process()
             conn.send(("stream", (plan,), streamer_options))
             while True:
-                kind, value = conn.recv()
+                kind, value = self._receive(conn, "stream")
                 if kind == "feedback":
                     if on_feedback is not None:
                         on_feedback(value)
@@ -135,7 +167,7 @@ class ProcessKrnx(KrnxApi):
             conn = self._ensure_process()
             conn.send(("plan", (recipe, start_pose, tuple(axis), tuple(base_joints)),
                        {"robot": robot}))
-            kind, value = conn.recv()
+            kind, value = self._receive(conn, "plan", PLAN_TIMEOUT)
         if kind == "error":
             raise value
         return value  # type: ignore[no-any-return]
