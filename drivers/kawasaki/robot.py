@@ -18,7 +18,7 @@ import asyncio
 import contextlib
 import functools
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Self
 
@@ -48,6 +48,7 @@ if TYPE_CHECKING:
 log = structlog.get_logger(__name__)
 
 ALL_ARM_AXES = 0b111111
+RTC_BASE_TOLERANCE = 1e-3  # rad between the planned base joints and those at RTC start
 
 
 class RobotConfig(BaseModel):
@@ -246,6 +247,7 @@ class TrialRun:
         thread: threading.Thread | None = None
         try:
             await self._wait_for_rtc_switch()
+            await self._check_rtc_base(base)
             loop = asyncio.get_running_loop()
             queue: asyncio.Queue[Feedback | StreamResult | BaseException] = asyncio.Queue()
             thread = threading.Thread(target=self._stream_worker, args=(plan, loop, queue),
@@ -263,7 +265,11 @@ class TrialRun:
             await self._hold()
             raise
         if stream.status is StreamStatus.COMPLETED:
-            await command.rtc_stop()
+            try:
+                await command.rtc_stop()
+            except KawasakiError as exc:  # the motion is done; make sure the program stops
+                log.warning("kawasaki.trial.rtc_stop_failed", error=str(exc))
+                await self._hold()
         else:
             log.warning("kawasaki.trial.aborted", recipe=self.recipe.name, reason=stream.reason)
             await self._hold()
@@ -303,6 +309,15 @@ class TrialRun:
                 f"the robot is {distance * 1e3:.2f} mm / {angle:.4f} rad from the trial's start"
                 f" pose (tolerance {config.pose_tolerance * 1e3:g} mm /"
                 f" {config.orientation_tolerance:g} rad): reposition it first")
+
+    async def _check_rtc_base(self, planned: Sequence[float]) -> None:
+        """Compensation is relative to the joints at RTC_SW ON: they must be the planned ones."""
+        motion = await asyncio.to_thread(self.robot.krnx.get_cur_motion_data_ex,
+                                         self.robot.config.robot)
+        drift = max(abs(a - b) for a, b in zip(motion.ang_ref, planned, strict=False))
+        if drift > RTC_BASE_TOLERANCE:
+            raise PoseMismatchError(f"the arm moved by {drift:.4f} rad between planning and RTC"
+                                    " start; nothing was sent (repeat the trial)")
 
     def _prepare_rtc(self) -> None:
         config, krnx = self.robot.config, self.robot.krnx

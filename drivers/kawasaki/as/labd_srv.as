@@ -12,7 +12,7 @@
 ; Not run on a controller by the author: check the switch names used in 'status' against the AS
 ; manual of your controller software before the first trial (see README, "Loading the AS programs").
 .PROGRAM labd_srv()
-  port = 49152
+  port = 49200
   max_len = 255
   labd_hbtmo = 2
   labd_trial = 0
