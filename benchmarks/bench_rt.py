@@ -161,14 +161,13 @@ def stream_once(krnx: KrnxApi, recipe: Recipe) -> TimingStats:
 
 
 def platform_jitter(seconds: float) -> TimingStats:
-    """The streamer's wait (sleep, then spin to the deadline) with nothing else in the cycle."""
+    """The streamer's wait (sleep, then spin to the deadline, skip lost slots) and nothing else."""
     period = round(DT * 1e9)
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
     try:
-        starts, deadlines = [], []
+        starts, deadlines, missed = [], [], 0
         deadline = time.monotonic_ns()
         for _ in range(round(seconds / DT)):
-            deadline += period
             remaining = deadline - time.monotonic_ns()
             if remaining > 300_000:
                 time.sleep((remaining - 300_000) / 1e9)
@@ -176,11 +175,14 @@ def platform_jitter(seconds: float) -> TimingStats:
                 pass
             starts.append(time.monotonic_ns())
             deadlines.append(deadline)
+            deadline += period
+            behind = time.monotonic_ns() - deadline
+            if behind > period:
+                missed += behind // period
+                deadline += (behind // period) * period
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    late = np.array(starts) - np.array(deadlines)
-    return TimingStats.from_cycles(np.array(starts), np.array(deadlines), DT,
-                                   int(np.sum(late > period)))
+    return TimingStats.from_cycles(np.array(starts), np.array(deadlines), DT, missed)
 
 
 def report(name: str, stats: TimingStats, underruns: int | None,
@@ -188,7 +190,8 @@ def report(name: str, stats: TimingStats, underruns: int | None,
     ms = 1e3
 
     def line(label: str, value: float, base: float | None, target: str = "") -> None:
-        ratio = f"  ({value / base:.2f}× {baseline_name})" if base else ""
+        # a ratio of two figures below 1 µs says nothing
+        ratio = f"  ({value / base:.2f}× {baseline_name})" if base and base >= 1e-6 else ""
         print(f"  {label} {value * ms:.3f} ms{target}{ratio}")
 
     b = baseline
