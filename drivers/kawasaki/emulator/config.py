@@ -31,6 +31,10 @@ class EmulatorConfig(BaseModel):
                                description="|joint| software limit, every axis (rad)")
     home_joints: tuple[float, float, float, float, float, float] = HOME_JOINTS
     home_speed: float = Field(default=1.0, gt=0, le=10, description="HOME joint speed (rad/s)")
+    realtime_priority: int | None = Field(
+        default=40, ge=1, le=99,
+        description="SCHED_FIFO priority of the tick thread (it stands in for a real-time"
+                    " controller); None, or no CAP_SYS_NICE: normal scheduling")
     heartbeat_timeout: float = Field(default=2.0, gt=0, le=600,
                                      description="hold the robot after this long without a"
                                                  " command-channel message (s)")

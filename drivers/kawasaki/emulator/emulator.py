@@ -13,6 +13,8 @@ Fault injection for tests: `drop_link()`, `press_estop()`, `inject_error()`, `st
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -180,6 +182,10 @@ class Emulator:
     # --- the cycle ---------------------------------------------------------------------
 
     def _tick_loop(self) -> None:
+        priority = self.config.realtime_priority
+        if priority is not None and hasattr(os, "sched_setscheduler"):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         deadline = time.monotonic_ns()
         while not self._stop.is_set():
             deadline += self._period_ns
