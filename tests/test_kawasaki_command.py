@@ -8,6 +8,7 @@ import socket
 import threading
 from collections.abc import AsyncIterator, Iterator
 
+import numpy as np
 import pytest
 
 from drivers.kawasaki.command_client import Backoff, CommandClient
@@ -19,7 +20,7 @@ from drivers.kawasaki.faults import (
     ProtocolError,
 )
 from drivers.kawasaki.kinematics import HOME_JOINTS, Arm
-from drivers.kawasaki.protocol import ErrorCode
+from drivers.kawasaki.protocol import ErrorCode, parse_reply
 
 FAST = Backoff(initial=0.01, factor=2.0, maximum=0.05)
 
@@ -184,3 +185,19 @@ async def test_heartbeat_keeps_a_healthy_link_alive(emulator: Emulator) -> None:
 async def test_where_angles_are_radians(client: CommandClient) -> None:
     _, joints = await client.where()
     assert joints[2] == pytest.approx(math.radians(90), abs=1e-5)
+
+
+def test_server_answers_every_garbage_line_with_one_parseable_reply(emulator: Emulator) -> None:
+    """Whatever arrives, the AS server answers each line once, in the protocol, and keeps going."""
+    rng = np.random.default_rng(7)
+    lines = [bytes(rng.integers(0, 256, size=int(rng.integers(0, 120)), dtype=np.uint8))
+             .replace(b"\n", b"") + b"\n" for _ in range(40)]
+    lines += [b"LABD1 5 PING\n", b"LABD1 6 SET labd_trial 1e400\n", b"LABD1 7 GET labd_trial\n"]
+    with socket.create_connection(emulator.command_address, timeout=2) as sock:
+        sock.sendall(b"".join(lines))
+        stream = sock.makefile("rb")
+        replies = [parse_reply(stream.readline()) for _ in lines]
+    assert all(not r.ok for r in replies[:40])
+    assert replies[40].ok and replies[40].fields == ("PONG",) and replies[40].seq == 5
+    assert not replies[41].ok and replies[41].code == ErrorCode.BAD_ARGUMENT
+    assert replies[42].ok and replies[42].seq == 7
