@@ -66,6 +66,8 @@ class RobotSection(BaseModel):
     command_port: int = Field(default=49200, ge=1, le=65535,
                               description="AS command server TCP port (krnx driver)")
     libkrnx: Path | None = Field(default=None, description="path of the vendor's libkrnx.so")
+    rt_process: bool = Field(default=True,
+                             description="stream from a child process with its own interpreter")
     home_pose_mm_deg: tuple[float, float, float, float, float, float] | None = Field(
         default=None, description="pose positions are measured from (XYZOAT mm/deg); "
                                   "None: the pose at start-up")
@@ -110,6 +112,12 @@ SIM_VISION = VisionConfig(
     quality=QualityLimits(max_abs_slope=1.0))
 """Vision for the simulation's camera: a 48-row tracking band follows the fastest wall motion
 (≈ 20 px per frame at 0.1 mm/px) and slopes up to 1 (η = ±30 mm) are credible."""
+
+
+SIM_BUFFER_DEPTH = 8
+"""RTC FIFO depth in simulation (32 ms). The emulator shares a machine, often a VM, whose
+scheduler stalls any thread for tens of ms now and then; a deeper FIFO keeps such a stall from
+starving the emulated servo. The lab config sets the seed's single-sample buffer."""
 
 
 class Settings(BaseSettings):
@@ -188,7 +196,8 @@ def load_settings(path: str | Path | None = None) -> Settings:
     file or a `LABD_CAMERA__…` variable that changes one key keeps the others."""
     resolved = config_path(path)
     data: dict[str, Any] = {"camera": SIM_CAMERA.model_dump(mode="json"),
-                            "vision": SIM_VISION.model_dump(mode="json")}
+                            "vision": SIM_VISION.model_dump(mode="json"),
+                            "robot": {"motion": {"buffer_depth": SIM_BUFFER_DEPTH}}}
     if resolved is not None:
         with resolved.open("rb") as f:
             data = _merged(data, tomllib.load(f))

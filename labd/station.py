@@ -9,6 +9,7 @@ command server, and the camera is the IDS U3-3160CP. Nothing downstream can tell
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
@@ -19,9 +20,12 @@ from drivers.ids import make_source
 from drivers.ids.source import FrameSource
 from drivers.kawasaki.command_client import CommandClient
 from drivers.kawasaki.emulator import Emulator
+from drivers.kawasaki.krnx import KrnxApi
+from drivers.kawasaki.krnx_ctypes import CtypesKrnx
 from drivers.kawasaki.planning import unit_axis
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import Robot
+from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.twin.liquid import LiquidTruth
 from drivers.twin.world import TwinWorld
 from labd.config import Settings
@@ -42,13 +46,13 @@ class Station:
 
 
 def _lab_robot(settings: Settings) -> Robot:
-    from drivers.kawasaki.krnx_ctypes import CtypesKrnx
-
     section = settings.robot
     if section.libkrnx is None:
         raise ValueError("robot.libkrnx must name the vendor's libkrnx.so for driver = 'krnx'")
     command = CommandClient(section.controller_host, section.command_port)
-    return Robot(command, CtypesKrnx(section.libkrnx, section.controller_host), section.motion)
+    factory = functools.partial(CtypesKrnx, section.libkrnx, section.controller_host)
+    krnx: KrnxApi = ProcessKrnx(factory) if section.rt_process else factory()
+    return Robot(command, krnx, section.motion)
 
 
 @contextlib.asynccontextmanager
@@ -57,7 +61,8 @@ async def open_station(settings: Settings) -> AsyncIterator[Station]:
     section = settings.robot
     emulator = Emulator(section.emulator).start() if settings.simulated else None
     try:
-        robot = Robot.for_emulator(emulator, section.motion) if emulator else _lab_robot(settings)
+        robot = (Robot.for_emulator(emulator, section.motion, rt_process=section.rt_process)
+                 if emulator else _lab_robot(settings))
         await robot.connect()
         try:
             home = (Pose.from_xyzoat_mm_deg(section.home_pose_mm_deg)

@@ -519,6 +519,15 @@ frames_strategy = st.one_of(
 )
 
 
+def _is_mutating_notification(frame: bytes) -> bool:
+    try:
+        message = json.loads(frame)
+    except ValueError:
+        return False
+    return (isinstance(message, dict) and "id" not in message
+            and message.get("method") in MUTATING)
+
+
 @settings(max_examples=400, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(frames=frames_strategy)
@@ -541,6 +550,8 @@ def test_fuzzed_requests_never_change_state_or_stop_the_server(
             else:
                 changed = True
         sent = b"".join(frames)
+        # A valid notification (no id) gets no reply but is carried out, as JSON-RPC says.
+        changed = changed or _is_mutating_notification(frames[-1])
         if not (changed and any(method.encode() in sent for method in MUTATING)):
             assert server.inspector.dump() == before
     finally:
