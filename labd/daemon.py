@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import re
 import signal
 import sys
@@ -91,14 +92,20 @@ def _trial_context(settings: Settings, station: Station, recorder: Recorder,
                      if station.extractor.calibration is not None else None))
 
 
-async def run_daemon(settings: Settings, *, install_signals: bool = True) -> int:
-    """Run until SIGTERM/SIGINT; returns the process exit code."""
+async def run_daemon(settings: Settings, *, install_signals: bool = True,
+                     stop: asyncio.Event | None = None,
+                     started: asyncio.Future[Station] | None = None) -> int:
+    """Run until SIGTERM/SIGINT (or `stop` is set); returns the process exit code.
+
+    `started`, if given, receives the station once the daemon is ready, for embedding the daemon
+    in a program (or a test) that needs the emulator's fault injection."""
     notifier = Notifier()
-    stop = asyncio.Event()
+    stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
     if install_signals:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, stop.set)
+        loop.add_signal_handler(signal.SIGUSR2, _log_tasks)
     settings.paths.state_dir.mkdir(parents=True, exist_ok=True)
     settings.paths.data_dir.mkdir(parents=True, exist_ok=True)
 
@@ -110,8 +117,9 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True) -> int
     tasks: list[asyncio.Task[Any]] = []
     try:
         await _recover(journal, recorder)
-        router, pub = open_sockets(context, settings.api)
-        events = EventPublisher(pub)
+        sockets = open_sockets(context, settings.api)
+        router = sockets.router
+        events = EventPublisher(sockets.pub)
         async with open_station(settings) as station:
             monitor = SettleMonitor() if station.camera is not None else None
             pump = None
@@ -123,7 +131,8 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True) -> int
             engine = RunEngine(journal, ctx, events.publish)
             handlers = Handlers(journal, engine, model=ctx.model, limits=settings.limits,
                                 events=events)
-            server = ApiServer(handlers, router, max_request_bytes=settings.api.max_request_bytes)
+            server = ApiServer(handlers, router, guard=sockets.guard,
+                               max_request_bytes=settings.api.max_request_bytes)
             tasks = [asyncio.create_task(server.serve_forever(), name="api"),
                      asyncio.create_task(engine.run_forever(), name="engine")]
             if notifier.watchdog_interval_s is not None:
@@ -133,6 +142,8 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True) -> int
             if settings.scheduler.autostart:
                 await engine.start()
             notifier.ready()
+            if started is not None:
+                started.set_result(station)
             log.info("daemon.ready", api=settings.api.endpoint,
                      events=settings.api.events_endpoint, simulated=settings.simulated)
             stopped = asyncio.create_task(stop.wait())
@@ -147,14 +158,21 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True) -> int
             if pump is not None:
                 pump.close()
         await recorder.shutdown()
-        router.close()
-        pub.close()
+        sockets.close()
         return 0
     finally:
         await _cancel(tasks)
         context.term()
         journal.close()
         notifier.close()
+
+
+def _log_tasks() -> None:
+    """SIGUSR2: log where every asyncio task is waiting (for a daemon that seems stuck)."""
+    for task in asyncio.all_tasks():
+        stack = io.StringIO()
+        task.print_stack(limit=8, file=stack)
+        log.warning("daemon.task", task=task.get_name(), stack=stack.getvalue())
 
 
 async def _cancel(tasks: list[asyncio.Task[Any]]) -> None:

@@ -242,7 +242,10 @@ class FrameSource(ABC):
             raise CameraError("start the camera before reading frames")
         wait = self.config.frame_timeout_s if timeout_s is None else timeout_s
         try:
-            frame = await asyncio.wait_for(self._channel.get(), wait)
+            # asyncio.timeout, not wait_for: 3.11's wait_for can swallow a cancellation that
+            # lands as a frame arrives, and the consumer's task would never stop.
+            async with asyncio.timeout(wait):
+                frame = await self._channel.get()
         except TimeoutError:
             raise FrameTimeoutError(f"no frame within {wait:g} s (frame_timeout_s)") from None
         except ChannelClosedError as exc:

@@ -149,8 +149,11 @@ class RunEngine:
 
     async def _sleep(self) -> None:
         self._wake.clear()
+        # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a cancellation that
+        # arrives as the event is set (as shutdown does), and the loop would never end.
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._wake.wait(), IDLE_POLL_S)
+            async with asyncio.timeout(IDLE_POLL_S):
+                await self._wake.wait()
 
     def _set(self, state: EngineState, reason: str | None) -> None:
         changed = (state, reason) != (self.state, self.reason)

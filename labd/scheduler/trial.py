@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from drivers.kawasaki.faults import KawasakiError
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import Robot, RunResult, TrialRun
-from drivers.kawasaki.streamer import Feedback
+from drivers.kawasaki.streamer import SEQ_MASK, Feedback
 from labd.journal.records import ClaimedItem, TrialResult
 from labd.recorder import Recorder
 from labd.recorder.trial import TrialRecording
@@ -126,6 +126,7 @@ class TrialRunner:
     _run: TrialRun | None = None
     _abort: _Abort | None = None
     _tail: asyncio.Event = field(default_factory=asyncio.Event)
+    _logged: int = 0
 
     def abort(self, reason: str, *, requeue: bool) -> None:
         """Controlled stop: the stream stops, the file is closed, the trial is `aborted`."""
@@ -210,7 +211,8 @@ class TrialRunner:
         if fault is None and not aborted:
             recording.event(motion_end, "motion_done", samples=recipe.n_samples)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._tail.wait(), recipe.settle_s)
+                async with asyncio.timeout(recipe.settle_s):
+                    await self._tail.wait()
         else:
             why = self._abort.reason if self._abort is not None else str(fault)
             recording.event(motion_end, "aborted", reason=why)
@@ -242,6 +244,7 @@ class TrialRunner:
         s, v, a = recipe.arrays
         axis = ctx.geometry.axis
         self._run = ctx.robot.run(recipe, start_pose)
+        self._logged = 0
         if self._abort is not None:
             self._run.abort()
         try:
@@ -257,15 +260,17 @@ class TrialRunner:
         finally:
             self._run = None
 
-    @staticmethod
-    def _log_cycle(fb: Feedback, s: NDArray[np.float64], v: NDArray[np.float64],
+    def _log_cycle(self, fb: Feedback, s: NDArray[np.float64], v: NDArray[np.float64],
                    a: NDArray[np.float64], axis: NDArray[np.float64], start: Pose,
                    recording: TrialRecording) -> None:
-        if fb.sent > 0:
-            i = fb.sent - 1
+        # Every sample sent since the last cycle, once each: while the FIFO fills, one cycle
+        # sends several; while it is full, none.
+        for i in range(self._logged, fb.sent):
+            seq = (fb.seq - (fb.sent - 1 - i)) & SEQ_MASK
             pose = _pose_message(start.translated(s[i] * axis))
-            recording.setpoint(fb.t_ns, {"seq": fb.seq, "s": float(s[i]), "v": float(v[i]),
+            recording.setpoint(fb.t_ns, {"seq": seq, "s": float(s[i]), "v": float(v[i]),
                                          "a": float(a[i]), "pose": pose})
+        self._logged = max(self._logged, fb.sent)
         recording.feedback(fb.t_ns, {
             "pose": _pose_message(fb.actual_pose), "buffer_length": fb.buffer_length,
             "rtc_switch": fb.rtc_switch, "error_code": fb.error_code,
