@@ -118,7 +118,7 @@ def api_server(state_dir: Path) -> Callable[[threading.Event, list[str]], object
     async def main(ready: threading.Event, endpoint: list[str]) -> None:
         settings = Settings()
         config = ApiConfig(endpoint="tcp://127.0.0.1:*", events_endpoint="tcp://127.0.0.1:*")
-        router, _ = open_sockets(zmq.asyncio.Context(), config)
+        router = open_sockets(zmq.asyncio.Context(), config).router
         handlers = Handlers(AsyncJournal(Journal.in_state_dir(state_dir)), IdleControl(),
                             model=settings.msd_model(), limits=settings.limits)
         endpoint.append(bound_endpoint(router))

@@ -103,7 +103,8 @@ class ServerThread:
         context = zmq.asyncio.Context()
         config = ApiConfig(endpoint="tcp://127.0.0.1:*", events_endpoint="tcp://127.0.0.1:*",
                            max_request_bytes=CAP)
-        router, pub = open_sockets(context, config)
+        sockets = open_sockets(context, config)
+        router, pub = sockets.router, sockets.pub
         journal = AsyncJournal(Journal.in_state_dir(self.state_dir))
         self.events = EventPublisher(pub)
         handlers = Handlers(journal, self.control, model=SETTINGS.msd_model(),

@@ -1,7 +1,8 @@
 """A small client for the labd API: JSON-RPC calls over DEALER, and an event subscriber.
 
 DEALER rather than REQ, so a timed-out call leaves the socket usable: a late reply to it is
-recognised by its id and dropped.
+recognised by its id and dropped. Against a CURVE server, pass `keys` (`load_client_keys`); a
+client with a key the server does not list gets no reply at all, so its calls time out.
 
     with Client() as labd:
         labd.add(recipe=Recipe.load("trap.json"))
@@ -20,6 +21,7 @@ import zmq
 import zmq.asyncio
 from pydantic import JsonValue
 
+from labd.api.curve import ClientKeys
 from labd.api.protocol import dumps
 from labd.api.sockets import DEFAULT_ENDPOINT, DEFAULT_EVENTS_ENDPOINT
 from plans.campaign import Campaign, CampaignPolicy
@@ -76,12 +78,14 @@ class _Calls:
 
 
 class Client:
-    """Blocking client; `timeout_s` bounds each call (TimeoutError after it)."""
+    """Blocking client; `timeout_s` bounds each call (TimeoutError after it); `keys` for CURVE."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, keys: ClientKeys | None = None) -> None:
         self._socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
         self._socket.setsockopt(zmq.LINGER, 0)
+        if keys is not None:
+            keys.secure(self._socket)
         self._socket.connect(endpoint)
         self._timeout_ms = round(timeout_s * 1000)
         self._calls = _Calls()
@@ -115,9 +119,12 @@ class AsyncClient:
     """The same on `zmq.asyncio`, for use inside an event loop."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
-                 context: zmq.asyncio.Context | None = None) -> None:
+                 context: zmq.asyncio.Context | None = None,
+                 keys: ClientKeys | None = None) -> None:
         self._socket = (context or zmq.asyncio.Context.instance()).socket(zmq.DEALER)
         self._socket.setsockopt(zmq.LINGER, 0)
+        if keys is not None:
+            keys.secure(self._socket)
         self._socket.connect(endpoint)
         self._timeout_ms = round(timeout_s * 1000)
         self._calls = _Calls()
@@ -149,9 +156,11 @@ class Subscriber:
     connecting), so a subscriber sees events from shortly after it starts."""
 
     def __init__(self, endpoint: str = DEFAULT_EVENTS_ENDPOINT, topics: Iterable[str] = ("",), *,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, keys: ClientKeys | None = None) -> None:
         self._socket = (context or zmq.Context.instance()).socket(zmq.SUB)
         self._socket.setsockopt(zmq.LINGER, 0)
+        if keys is not None:
+            keys.secure(self._socket)
         for topic in topics:
             self._socket.setsockopt(zmq.SUBSCRIBE, topic.encode())
         self._socket.connect(endpoint)

@@ -28,6 +28,7 @@ class ErrorCode(IntEnum):
     NOT_FOUND = -32001
     CONFLICT = -32002
     PAYLOAD_TOO_LARGE = -32003
+    FORBIDDEN = -32004
 
 
 RequestId = int | str | None

@@ -5,6 +5,9 @@ with the empty delimiter. The reply goes back with the same envelope. Requests a
 arrival order, so two calls from one client act in the order they were sent. Nothing a client
 sends can stop the loop: every failure becomes an error reply (or, for a notification, a log
 line).
+
+With CURVE (`labd.api.curve`) each message carries its sender's public key; a read-only key's call
+to anything but `READ_ONLY_METHODS` is answered with FORBIDDEN before its params are looked at.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import structlog
 import zmq
 import zmq.asyncio
 
+from labd.api.curve import READ_ONLY_METHODS, CurveGuard, Role, may_call
 from labd.api.handlers import Handlers
 from labd.api.protocol import (
     ErrorCode,
@@ -35,23 +39,35 @@ class ApiServer:
     """Serves `handlers` on a bound ROUTER socket (see `labd.api.sockets.open_sockets`)."""
 
     def __init__(self, handlers: Handlers, router: zmq.asyncio.Socket, *,
-                 max_request_bytes: int) -> None:
+                 max_request_bytes: int, guard: CurveGuard | None = None) -> None:
+        """`guard`: the CURVE guard `router` was secured with; None (loopback) gives every
+        client full control."""
         if router.type != zmq.ROUTER:
             raise ValueError("ApiServer needs a ROUTER socket")
         self._handlers = handlers
         self._router = router
         self._max_request_bytes = max_request_bytes
+        self._guard = guard
 
     async def serve_forever(self) -> None:
         """Answer requests until cancelled."""
         while True:
-            frames = await self._router.recv_multipart(copy=True)
-            reply = await self.reply_to(frames)
+            frames, role = await self._receive()
+            reply = await self.reply_to(frames, role)
             if reply is not None:
                 await self._router.send_multipart(reply)
 
-    async def reply_to(self, frames: list[bytes]) -> list[bytes] | None:
-        """The reply frames for one received multipart message, or None (a notification)."""
+    async def _receive(self) -> tuple[list[bytes], Role | None]:
+        if self._guard is None:
+            return await self._router.recv_multipart(copy=True), Role.CONTROL
+        # Only a Frame (copy=False) carries the message's metadata: the sender's key.
+        frames = await self._router.recv_multipart(copy=False)
+        return [frame.bytes for frame in frames], self._guard.role_of(frames[-1])
+
+    async def reply_to(self, frames: list[bytes],
+                       role: Role | None = Role.CONTROL) -> list[bytes] | None:
+        """The reply frames for one received multipart message from a client with `role`
+        (None: a key on neither allow-list any more), or None (a notification)."""
         identity, rest = frames[0], frames[1:]
         envelope = rest[:1] if rest[:1] == [b""] else []
         body = rest[len(envelope):]
@@ -59,10 +75,10 @@ class ApiServer:
             error = RpcError(ErrorCode.INVALID_REQUEST,
                              f"expected one message frame after the envelope, got {len(body)}")
             return [identity, *envelope, error_reply(None, error)]
-        reply = await self.answer(body[0])
+        reply = await self.answer(body[0], role)
         return None if reply is None else [identity, *envelope, reply]
 
-    async def answer(self, raw: bytes) -> bytes | None:
+    async def answer(self, raw: bytes, role: Role | None = Role.CONTROL) -> bytes | None:
         """The reply to one request frame (None for a notification)."""
         try:
             if len(raw) > OFF_LOOP_BYTES:
@@ -71,6 +87,9 @@ class ApiServer:
                 request = parse_request(raw, self._max_request_bytes)
         except RpcError as error:
             return error_reply(error.request_id, error)
+        if not may_call(role, request.method):
+            reply = error_reply(request.id, forbidden(role, request.method))
+            return None if request.is_notification else reply
         try:
             result = await self._handlers.call(request.method, request.params)
             reply = result_reply(request.id, result)
@@ -81,3 +100,13 @@ class ApiServer:
             reply = error_reply(request.id, RpcError(
                 ErrorCode.INTERNAL_ERROR, f"internal error in {request.method}; see the labd log"))
         return None if request.is_notification else reply
+
+
+def forbidden(role: Role | None, method: str) -> RpcError:
+    """The refusal of `method` to a client with `role`."""
+    if role is None:
+        return RpcError(ErrorCode.FORBIDDEN, "this client's key has been removed from the "
+                        "allow-lists; reconnect with a listed key")
+    return RpcError(ErrorCode.FORBIDDEN,
+                    f"{method[:100]} needs a full-control key; this client's key is {role}",
+                    {"role": str(role), "allowed": sorted(READ_ONLY_METHODS)})

@@ -1,18 +1,21 @@
 """Where the API listens, and the one place its sockets are made.
 
-A non-loopback endpoint is refused here: the API can queue motion on a robot, so anything
-reachable from the network must authenticate its clients (CURVE with an allow-list of public
-keys). That belongs in `open_sockets` too, once it exists; until then only loopback, `ipc://`
-and `inproc://` binds are allowed.
+A non-loopback endpoint is refused here unless `api.curve` is configured: the API can queue
+motion on a robot, so anything reachable from the network must encrypt and authenticate its
+clients (CURVE with allow-lists of public keys, `labd.api.curve`). Without it only loopback,
+`ipc://` and `inproc://` binds are allowed, and every local client has full control.
 """
 
 from __future__ import annotations
 
 import ipaddress
+from dataclasses import dataclass
 
 import zmq
 import zmq.asyncio
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from labd.api.curve import CurveClientConfig, CurveConfig, CurveGuard
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 DEFAULT_EVENTS_ENDPOINT = "tcp://127.0.0.1:5556"
@@ -25,13 +28,17 @@ class InsecureBindError(ValueError):
 
 class ApiConfig(BaseModel):
     """`endpoint`: the JSON-RPC ROUTER; `events_endpoint`: the PUB; `max_request_bytes`: the
-    largest request frame answered (bigger ones get -32003; over 4× it the peer is dropped)."""
+    largest request frame answered (bigger ones get -32003; over 4× it the peer is dropped);
+    `curve`: the server's CURVE keys and client allow-lists (needed for a non-loopback bind);
+    `curve_client`: the keys a client (`labd status`, `labd watch`, …) connects with."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     endpoint: str = DEFAULT_ENDPOINT
     events_endpoint: str = DEFAULT_EVENTS_ENDPOINT
     max_request_bytes: int = Field(default=8 * MiB, ge=4096, le=512 * MiB)
+    curve: CurveConfig | None = None
+    curve_client: CurveClientConfig | None = None
 
     @field_validator("endpoint", "events_endpoint")
     @classmethod
@@ -64,28 +71,49 @@ def require_local(endpoint: str) -> None:
     if not is_local(endpoint):
         raise InsecureBindError(
             f"refusing to bind {endpoint}: a non-loopback endpoint needs CURVE authentication "
-            "with an allow-list of client keys, which is not configured; bind tcp://127.0.0.1 "
-            "(and tunnel over SSH) instead")
+            "with an allow-list of client keys, which is not configured (api.curve); bind "
+            "tcp://127.0.0.1 (and tunnel over SSH) instead")
 
 
-def open_sockets(context: zmq.asyncio.Context,
-                 config: ApiConfig) -> tuple[zmq.asyncio.Socket, zmq.asyncio.Socket]:
-    """Bind the ROUTER (requests) and PUB (events) sockets; returns (router, pub)."""
-    for endpoint in (config.endpoint, config.events_endpoint):
-        require_local(endpoint)
+@dataclass(frozen=True)
+class ApiSockets:
+    """The bound sockets and, with CURVE, the guard that authenticates their clients."""
+
+    router: zmq.asyncio.Socket
+    pub: zmq.asyncio.Socket
+    guard: CurveGuard | None
+
+    def close(self) -> None:
+        self.router.close()
+        self.pub.close()
+        if self.guard is not None:
+            self.guard.stop()
+
+
+def open_sockets(context: zmq.asyncio.Context, config: ApiConfig) -> ApiSockets:
+    """Bind the ROUTER (requests) and PUB (events) sockets, both CURVE servers if `config.curve`
+    is set (then call this on the running event loop, which serves the ZAP handler)."""
+    if config.curve is None:
+        for endpoint in (config.endpoint, config.events_endpoint):
+            require_local(endpoint)
+    guard = None if config.curve is None else CurveGuard(context, config.curve)
     router = context.socket(zmq.ROUTER)
     pub = context.socket(zmq.PUB)
+    sockets = ApiSockets(router, pub, guard)
     try:
+        if guard is not None:
+            guard.start()
         for socket in (router, pub):
             socket.setsockopt(zmq.LINGER, 0)
+            if guard is not None:
+                guard.secure(socket)
         router.setsockopt(zmq.MAXMSGSIZE, config.hard_limit_bytes)
         router.bind(config.endpoint)
         pub.bind(config.events_endpoint)
     except BaseException:
-        router.close()
-        pub.close()
+        sockets.close()
         raise
-    return router, pub
+    return sockets
 
 
 def bound_endpoint(socket: zmq.Socket) -> str:

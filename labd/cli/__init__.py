@@ -9,9 +9,9 @@ from collections.abc import Sequence
 from pydantic import ValidationError
 
 from labd import __version__
-from labd.cli import calibrate, client, demo, emulator, model, plan, service, vision
+from labd.cli import calibrate, client, demo, emulator, keys, model, plan, service, vision
 
-COMMAND_GROUPS = (service, demo, client, model, plan, vision, calibrate, emulator)
+COMMAND_GROUPS = (service, demo, client, keys, model, plan, vision, calibrate, emulator)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from labd.api.client import Client, RemoteError, Subscriber
+from labd.api.curve import load_client_keys
 from labd.config import load_settings
 from plans.campaign import load_campaign
 from plans.recipe import Recipe
@@ -35,7 +36,8 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def _client(args: argparse.Namespace, timeout_s: float = 30.0) -> Client:
-    return Client(load_settings(args.config).api.endpoint, timeout_s=timeout_s)
+    api = load_settings(args.config).api
+    return Client(api.endpoint, timeout_s=timeout_s, keys=load_client_keys(api.curve_client))
 
 
 def submission(path: Path) -> dict[str, Any]:
@@ -86,8 +88,10 @@ def progress_bar(fraction: float, width: int = 30) -> str:
 
 def watch_command(args: argparse.Namespace) -> int:
     settings = load_settings(args.config)
-    with Client(settings.api.endpoint) as labd, \
-            Subscriber(settings.api.events_endpoint, topics=["state", "trial."]) as events:
+    keys = load_client_keys(settings.api.curve_client)
+    with Client(settings.api.endpoint, keys=keys) as labd, \
+            Subscriber(settings.api.events_endpoint, topics=["state", "trial."],
+                       keys=keys) as events:
         last_line = ""
         done = total = 0
         current = "-"
