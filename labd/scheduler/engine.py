@@ -79,7 +79,7 @@ class RunEngine:
             raise RunStateError(f"nothing to resume: the run is {self.state}")
         if self.state == "paused":
             try:
-                await self._ctx.robot.reset()
+                await self._reset_robot()
             except KawasakiError as exc:
                 raise RunStateError(
                     f"cannot resume, the controller refuses a reset: {exc}") from exc
@@ -87,6 +87,17 @@ class RunEngine:
                 await self._journal.run(Journal.set_campaign_state, campaign.id, "queued",
                                         "resumed")
         self._set("running", None)
+
+    async def _reset_robot(self) -> None:
+        """Clear the controller's error; after a lost link, connect again first."""
+        robot = self._ctx.robot
+        try:
+            await robot.reset()
+        except KawasakiError as exc:
+            log.warning("robot.reconnect", reason=str(exc))
+            await robot.close()
+            await robot.connect()
+            await robot.reset()
 
     async def abort(self) -> None:
         if self._runner is None:
