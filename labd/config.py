@@ -21,6 +21,7 @@ from drivers.kawasaki.robot import RobotConfig
 from drivers.twin.liquid import LiquidTruthConfig
 from labd.api.sockets import ApiConfig
 from labd.scheduler.placement import RepositionConfig, Workspace
+from labd.telemetry.config import MqttConfig
 from labd.vision.config import QualityLimits, SubpixelTuning, VisionConfig
 from plans.models import EXAMPLE_TANK, Fluid, MSDModel, Tank
 from plans.recipe import Limits
@@ -141,6 +142,7 @@ class Settings(BaseSettings):
     scheduler: SchedulerConfig = SchedulerConfig()
     recorder: RecorderConfig = RecorderConfig()
     api: ApiConfig = ApiConfig()
+    mqtt: MqttConfig = MqttConfig()
     log: LogConfig = LogConfig()
 
     @model_validator(mode="after")
