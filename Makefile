@@ -8,9 +8,12 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test bench lint clean
 
 # The MQTT tests start a real mosquitto broker; it is installed here if absent (root, as in CI).
+# The service tests check the unit with systemd-analyze, installed likewise.
 $(STAMP): pyproject.toml
 	@command -v mosquitto >/dev/null || test -x /usr/sbin/mosquitto || \
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mosquitto >/dev/null)
+	@command -v systemd-analyze >/dev/null || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null)
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'

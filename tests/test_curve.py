@@ -32,6 +32,7 @@ from labd.api import (
     ErrorCode,
     EventPublisher,
     Handlers,
+    InsecureBindError,
     RemoteError,
     Role,
     Subscriber,
@@ -239,8 +240,6 @@ def test_allow_list_changes_apply_to_open_connections(server: CurveServer, keys:
 
 
 def test_a_non_loopback_bind_needs_curve_and_curve_allows_it(keys: Keys) -> None:
-    from labd.api import InsecureBindError
-
     context = zmq.asyncio.Context()
 
     async def bind(config: ApiConfig) -> None:
