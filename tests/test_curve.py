@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import grp
+import json
 import os
 import shutil
 import stat
@@ -315,3 +316,25 @@ def test_roles_decide_calls(method: str) -> None:
     assert may_call(Role.CONTROL, method)
     assert may_call(Role.READ_ONLY, method) == (method in READ_ONLY_METHODS)
     assert not may_call(None, method)
+
+
+def test_the_cli_connects_with_the_client_keys_in_its_config(
+        server: CurveServer, keys: Keys, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "client.toml"
+    config.write_text(f"""
+[api]
+endpoint = "{server.endpoint}"
+events_endpoint = "{server.events_endpoint}"
+
+[api.curve_client]
+server_key = "{keys.public('server')}"
+secret_key = "{keys.secret('bob')}"
+""")
+    capsys.readouterr()
+    assert labd(["--config", str(config), "status"]) == 0
+    printed = capsys.readouterr().out  # the server thread's log lines are in it too
+    status = json.loads(printed[printed.index('{\n  "run"'):])
+    assert status["run"] == {"state": "idle"}
+    assert labd(["--config", str(config), "submit", str(EXAMPLE)]) == 1
+    assert "read-only" in capsys.readouterr().err

@@ -139,6 +139,13 @@ def test_the_example_config_is_the_lab_station(capsys: pytest.CaptureFixture[str
     assert str(settings.api.curve.readonly_keys_dir) in tmpfiles
 
 
+def test_the_example_client_config_names_its_keys() -> None:
+    api = load_settings(SYSTEMD / "labd-client.toml").api
+    assert api.curve is None and api.curve_client is not None
+    assert api.curve_client.secret_key == Path.home() / ".config/labd/alice.key_secret"
+    assert api.endpoint.startswith("tcp://") and ":5555" in api.endpoint
+
+
 # -- the daemon as systemd runs it ----------------------------------------------------------------
 
 

@@ -26,7 +26,7 @@ import structlog
 import zmq
 import zmq.asyncio
 import zmq.auth
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, field_validator
 from zmq.auth.asyncio import AsyncioAuthenticator
 
 log = structlog.get_logger("labd.api.curve")
@@ -69,12 +69,17 @@ class CurveConfig(BaseModel):
 
 class CurveClientConfig(BaseModel):
     """The client side (`api.curve_client`): `server_key`, the server's public `.key` file;
-    `secret_key`, this client's `.key_secret` file."""
+    `secret_key`, this client's `.key_secret` file. A leading `~` is the user's home."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     server_key: Path
     secret_key: Path
+
+    @field_validator("server_key", "secret_key")
+    @classmethod
+    def _home(cls, path: Path) -> Path:
+        return path.expanduser()
 
 
 @dataclass(frozen=True)
