@@ -36,6 +36,8 @@ from labd.scheduler.settle import SettleMonitor
 from labd.scheduler.trial import TrialContext
 from labd.sdnotify import Notifier
 from labd.station import Station, open_station
+from labd.telemetry import Telemetry
+from labd.telemetry.events import FanOutPublisher
 from labd.vision.fit import SurfaceFit
 
 log = structlog.get_logger("labd.daemon")
@@ -99,6 +101,8 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
 
     `started`, if given, receives the station once the daemon is ready, for embedding the daemon
     in a program (or a test) that needs the emulator's fault injection."""
+    # First: a TLS file that cannot be read stops the start here, before anything is opened.
+    telemetry = Telemetry(settings.mqtt, settings.station) if settings.mqtt.enabled else None
     notifier = Notifier()
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -119,7 +123,8 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
         await _recover(journal, recorder)
         sockets = open_sockets(context, settings.api)
         router = sockets.router
-        events = EventPublisher(sockets.pub)
+        events = (EventPublisher(sockets.pub) if telemetry is None
+                  else FanOutPublisher(sockets.pub, telemetry))
         async with open_station(settings) as station:
             monitor = SettleMonitor() if station.camera is not None else None
             pump = None
@@ -139,6 +144,9 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
                 tasks.append(asyncio.create_task(notifier.watchdog(), name="watchdog"))
             if pump is not None:
                 tasks.append(asyncio.create_task(pump.run(), name="frames"))
+            if telemetry is not None:
+                telemetry.publish_state({"state": engine.state, "reason": engine.reason})
+                tasks.append(asyncio.create_task(telemetry.run(), name="mqtt"))
             if settings.scheduler.autostart:
                 await engine.start()
             notifier.ready()
@@ -154,6 +162,8 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
             notifier.stopping()
             log.info("daemon.stopping")
             await engine.shutdown("daemon stopping")
+            if telemetry is not None:
+                await telemetry.close()
             await _cancel(tasks)
             if pump is not None:
                 pump.close()

@@ -19,7 +19,7 @@ import ssl
 import subprocess
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +49,7 @@ class Broker:
     def __init__(self, folder: Path, extra: tuple[str, ...] = ()) -> None:
         assert MOSQUITTO is not None
         self.folder = folder
+        folder.mkdir(parents=True, exist_ok=True)
         self.port = free_port()
         self.conf = folder / "mosquitto.conf"
         anonymous = () if any(line.startswith("allow_anonymous") for line in extra) else (
@@ -85,6 +86,19 @@ class Broker:
         text = "".join(path.read_text() for name in ("mosquitto.out", "mosquitto.log")
                        if (path := self.folder / name).exists())
         return text[-2000:]
+
+
+@contextlib.contextmanager
+def started_broker(folder: Path, extra: tuple[str, ...] = ()) -> Iterator[Broker]:
+    """A running broker for the test's duration (skips the test if mosquitto is missing)."""
+    if MOSQUITTO is None:
+        pytest.skip(NO_MOSQUITTO)
+    broker = Broker(folder, extra)
+    broker.start()
+    try:
+        yield broker
+    finally:
+        broker.kill()
 
 
 @dataclass(frozen=True)
@@ -130,13 +144,26 @@ class Listener:
     async def wait_for(self, predicate: Callable[[Received], bool]) -> Received:
         """The first message (so far or to come) that satisfies `predicate`."""
         deadline = time.monotonic() + WAIT_S
-        while time.monotonic() < deadline:
-            with self._lock:
-                for message in self.messages:
-                    if predicate(message):
-                        return message
+        while (found := self._first(predicate)) is None:
+            self._check(deadline)
             await asyncio.sleep(0.01)
-        raise AssertionError(f"no such message within {WAIT_S} s; got {self.received()}")
+        return found
+
+    def wait(self, predicate: Callable[[Received], bool], timeout_s: float = WAIT_S) -> Received:
+        """`wait_for` for a test whose publisher runs in another process: this one blocks."""
+        deadline = time.monotonic() + timeout_s
+        while (found := self._first(predicate)) is None:
+            self._check(deadline)
+            time.sleep(0.01)
+        return found
+
+    def _first(self, predicate: Callable[[Received], bool]) -> Received | None:
+        with self._lock:
+            return next((m for m in self.messages if predicate(m)), None)
+
+    def _check(self, deadline: float) -> None:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no such message in time; got {self.received()}")
 
     def _thread_main(self) -> None:
         asyncio.run(self._main())

@@ -36,6 +36,7 @@ from tests.mqtt_broker import (
     Received,
     client_tls,
     free_port,
+    started_broker,
     tls_files,
 )
 
@@ -46,12 +47,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture
 def broker(tmp_path: Path) -> Iterator[Broker]:
-    if MOSQUITTO is None:
-        pytest.skip(NO_MOSQUITTO)
-    broker = Broker(tmp_path)
-    broker.start()
-    yield broker
-    broker.kill()
+    with started_broker(tmp_path) as broker:
+        yield broker
 
 
 def quick_config(port: int, **overrides: Any) -> MqttConfig:
@@ -278,19 +275,17 @@ async def test_fan_out_sends_every_event_to_pub_and_the_right_ones_to_mqtt(
 
 @pytest.fixture
 def tls_broker(tmp_path: Path) -> Iterator[tuple[Broker, dict[str, Path]]]:
-    if MOSQUITTO is None:
+    if MOSQUITTO is None:  # before making certificates and a password file for it
         pytest.skip(NO_MOSQUITTO)
     files = tls_files(tmp_path)
     passwords = tmp_path / "passwords"
     subprocess.run(["mosquitto_passwd", "-c", "-b", str(passwords), "labd", "s3cret"],
                    check=True, capture_output=True)
-    broker = Broker(tmp_path, (
-        f"cafile {files['ca.crt']}", f"certfile {files['server.crt']}",
-        f"keyfile {files['server.key']}", "require_certificate true",
-        "allow_anonymous false", f"password_file {passwords}"))
-    broker.start()
-    yield broker, files
-    broker.kill()
+    with started_broker(tmp_path, (
+            f"cafile {files['ca.crt']}", f"certfile {files['server.crt']}",
+            f"keyfile {files['server.key']}", "require_certificate true",
+            "allow_anonymous false", f"password_file {passwords}")) as broker:
+        yield broker, files
 
 
 def tls_config(broker: Broker, files: dict[str, Path], *, insecure: bool = False,

@@ -147,7 +147,7 @@ class Telemetry:
                         return
                 except aiomqtt.MqttError as exc:
                     log.warning("mqtt.unavailable", host=self.config.host,
-                                port=self.config.broker_port, error=str(exc),
+                                port=self.config.broker_port, error=_reason(exc),
                                 retry_in_s=delay_s, queued=len(self._outbox),
                                 dropped=self._outbox.dropped)
                 except Exception:
@@ -242,3 +242,8 @@ class Telemetry:
 async def _until_disconnected(client: aiomqtt.Client) -> None:
     async for _ in client.messages:
         pass
+
+
+def _reason(error: aiomqtt.MqttError) -> str:
+    # aiomqtt says "Disconnected during message iteration"; the cause says why.
+    return f"{error}: {error.__cause__}" if error.__cause__ is not None else str(error)
