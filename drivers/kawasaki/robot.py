@@ -174,9 +174,29 @@ class Robot:
         if status.error_code or status.held:
             raise NotReadyError(f"HOME stopped: {'; '.join(status.problems())}")
 
-    def run(self, recipe: Recipe, start_pose: Pose) -> TrialRun:
-        """Stream `recipe` from `start_pose`; iterate the result for feedback (see TrialRun)."""
-        return TrialRun(self, recipe, start_pose)
+    def run(self, recipe: Recipe, start_pose: Pose, plan: StreamPlan | None = None) -> TrialRun:
+        """Stream `recipe` from `start_pose`; iterate the result for feedback (see TrialRun).
+
+        `plan`, from `plan()`, saves the IK at the start; it is used only if the arm is still
+        where the plan was made for, else the trial plans afresh."""
+        return TrialRun(self, recipe, start_pose, plan)
+
+    async def plan(self, recipe: Recipe, start_pose: Pose) -> StreamPlan:
+        """The trial's joint targets (IK through the controller), from the arm at rest now.
+
+        IK takes one KRNX call per sample, so a scheduler calls this while the liquid settles."""
+        check_recipe(recipe, self.config.limits)
+        motion = await asyncio.to_thread(self.krnx.get_cur_motion_data_ex, self.config.robot)
+        return await self._plan(recipe, start_pose, motion.ang_ref)
+
+    async def _plan(self, recipe: Recipe, start_pose: Pose,
+                    base: Sequence[float]) -> StreamPlan:
+        krnx, config = self.krnx, self.config
+        if isinstance(krnx, ProcessKrnx):
+            return await asyncio.to_thread(krnx.plan, recipe, start_pose, config.axis, base,
+                                           config.robot)
+        return await asyncio.to_thread(plan_stream, krnx, recipe, start_pose, config.axis, base,
+                                       robot=config.robot)
 
     async def _require_ready(self, what: str) -> ControllerStatus:
         status = await self.command.status()
@@ -185,12 +205,24 @@ class Robot:
         return status
 
 
+def _plan_fits(plan: StreamPlan, recipe: Recipe, start_pose: Pose,
+               base: Sequence[float]) -> bool:
+    """Whether a plan made earlier is the one this trial would make now."""
+    return (plan.n_samples == recipe.n_samples
+            and np.array_equal(plan.s, np.asarray(recipe.s))
+            and plan.start_pose.distance_to(start_pose) < 1e-9
+            and plan.start_pose.orientation_error(start_pose) < 1e-9
+            and np.allclose(plan.base_joints, np.asarray(base, dtype=float), rtol=0, atol=1e-9))
+
+
 class TrialRun:
     """One trial's stream. `async for feedback in trial` (or `async with` for cleanup on break);
     afterwards `trial.result` holds the RunResult. `abort()` stops it at the next cycle."""
 
-    def __init__(self, robot: Robot, recipe: Recipe, start_pose: Pose) -> None:
+    def __init__(self, robot: Robot, recipe: Recipe, start_pose: Pose,
+                 plan: StreamPlan | None = None) -> None:
         self.robot, self.recipe, self.start_pose = robot, recipe, start_pose
+        self._plan = plan
         self.result: RunResult | None = None
         self._streamer: Streamer | None = None
         self._generator = self._generate()
@@ -236,12 +268,9 @@ class TrialRun:
         motion = await asyncio.to_thread(krnx.get_cur_motion_data_ex, number)
         self._check_start_pose(Pose.from_krnx(motion.xyzoat))
         base = motion.ang_ref
-        if isinstance(krnx, ProcessKrnx):
-            plan = await asyncio.to_thread(krnx.plan, self.recipe, self.start_pose,
-                                           config.axis, base, number)
-        else:
-            plan = await asyncio.to_thread(plan_stream, krnx, self.recipe, self.start_pose,
-                                           config.axis, base, robot=number)
+        plan = self._plan
+        if plan is None or not _plan_fits(plan, self.recipe, self.start_pose, base):
+            plan = await robot._plan(self.recipe, self.start_pose, base)
         await asyncio.to_thread(self._prepare_rtc)
         await command.rtc_start()
         thread: threading.Thread | None = None

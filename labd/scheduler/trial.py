@@ -19,6 +19,7 @@ import structlog
 from numpy.typing import NDArray
 
 from drivers.kawasaki.faults import KawasakiError
+from drivers.kawasaki.planning import StreamPlan
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import Robot, RunResult, TrialRun
 from drivers.kawasaki.streamer import SEQ_MASK, Feedback
@@ -150,9 +151,18 @@ class TrialRunner:
                 details["repositioned_to_m"] = placement.reposition_to
             if self._abort is not None:
                 return self._aborted_before_motion(started_wall, details)
-            settle = await wait_until_settled(item.policy.settle, monitor=ctx.settle_monitor,
-                                              model=ctx.model,
-                                              last_motion_end_ns=ctx.last_motion_end_ns)
+            # The IK (one controller call per sample) runs while the liquid settles.
+            planning = asyncio.create_task(ctx.robot.plan(placement.recipe, pose))
+            try:
+                settle = await wait_until_settled(
+                    item.policy.settle, monitor=ctx.settle_monitor, model=ctx.model,
+                    last_motion_end_ns=ctx.last_motion_end_ns)
+            finally:
+                if not planning.done():
+                    settled_ns = time.monotonic_ns()
+                    await asyncio.wait([planning])
+                    details["planning_wait_s"] = (time.monotonic_ns() - settled_ns) / 1e9
+            plan = planning.result()
             details["settle"] = _settle_detail(settle)
         except (KawasakiError, PlacementError) as exc:
             return TrialOutcome(TrialResult(status="failed", started_at=started_wall,
@@ -160,7 +170,7 @@ class TrialRunner:
                                             details=details), fault=exc)
         if self._abort is not None:
             return self._aborted_before_motion(started_wall, details)
-        return await self._record(placement.recipe, pose, started_wall, details)
+        return await self._record(placement.recipe, pose, plan, started_wall, details)
 
     async def _reposition(self, pose: Pose, placement: Placement) -> Pose:
         ctx = self.ctx
@@ -184,8 +194,8 @@ class TrialRunner:
                                         finished_at=time.time(), error=self._abort.reason,
                                         details=details), requeue=self._abort.requeue)
 
-    async def _record(self, recipe: Recipe, start_pose: Pose, started_wall: float,
-                      details: dict[str, Any]) -> TrialOutcome:
+    async def _record(self, recipe: Recipe, start_pose: Pose, plan: StreamPlan,
+                      started_wall: float, details: dict[str, Any]) -> TrialOutcome:
         ctx, item = self.ctx, self.item
         recording = ctx.recorder.open_trial(
             item.campaign, item.item_id, recipe.file_stem, recipe_json=recipe.to_json(),
@@ -201,7 +211,7 @@ class TrialRunner:
         fault: Exception | None = None
         result: RunResult | None = None
         try:
-            result = await self._stream(recipe, start_pose, recording)
+            result = await self._stream(recipe, start_pose, plan, recording)
             fault = result.fault
         except KawasakiError as exc:
             fault = exc
@@ -238,12 +248,12 @@ class TrialRunner:
                                        "file": str(path), **_public(row)})
         return outcome
 
-    async def _stream(self, recipe: Recipe, start_pose: Pose,
+    async def _stream(self, recipe: Recipe, start_pose: Pose, plan: StreamPlan,
                       recording: TrialRecording) -> RunResult:
         ctx = self.ctx
         s, v, a = recipe.arrays
         axis = ctx.geometry.axis
-        self._run = ctx.robot.run(recipe, start_pose)
+        self._run = ctx.robot.run(recipe, start_pose, plan)
         self._logged = 0
         if self._abort is not None:
             self._run.abort()
