@@ -20,8 +20,7 @@ $(STAMP): pyproject.toml
 	touch $@
 
 demo: $(STAMP)
-	$(VENV)/bin/labd model info
-	$(VENV)/bin/labd model simulate recipes/examples/cycloidal-1200ms.json
+	$(VENV)/bin/labd demo
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q
