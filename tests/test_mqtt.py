@@ -131,6 +131,26 @@ async def test_close_marks_the_station_offline(broker: Broker) -> None:
     assert (retained.body["state"], retained.body["reason"]) == ("offline", "stopped")
 
 
+async def test_cancelled_without_close_still_marks_the_station_offline(broker: Broker) -> None:
+    telemetry = Telemetry(quick_config(broker.port), "rig1")
+    task = asyncio.create_task(telemetry.run())
+    telemetry.publish_state({"state": "running", "reason": None})
+    await until(lambda: telemetry.stats.published >= 1)
+    task.cancel()  # what the daemon's clean-up does when it goes down on an error
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    with Listener(broker.port) as late:
+        retained = await late.wait_for(lambda m: True)
+    assert retained.retain and retained.body["state"] == "offline"
+    assert retained.body["reason"] == "connection lost"
+
+
+@pytest.mark.parametrize("station", ["", "a/b", "rig+", "#"])
+def test_a_station_must_be_one_topic_level(station: str) -> None:
+    with pytest.raises(ValueError, match="one non-empty MQTT topic level"):
+        Telemetry(MqttConfig(), station)
+
+
 PUBLISHER_SCRIPT = textwrap.dedent("""
     import asyncio, sys
     from labd.telemetry import MqttConfig, Telemetry

@@ -11,7 +11,8 @@ Topics (ARCHITECTURE.md "MQTT telemetry"):
 - `labd/<station>/state`, retained, QoS 1. Each connection first (re)publishes the newest state
   with `"online": true`; the last will, published by the broker when the connection is lost
   without a goodbye, replaces it with `"online": false, "state": "offline"`. `close()` does the
-  same on purpose, since a clean disconnect does not fire the will.
+  same on purpose, since a clean disconnect does not fire the will, and so does a `run()`
+  cancelled without `close()` (the daemon going down on an error).
 - `labd/<station>/trial`, QoS 1: trial events, `"event"` being started, progress or finished.
 - `labd/<station>/eta`, QoS 0: the live free-surface height, decimated to `eta_rate_hz`.
 
@@ -50,6 +51,9 @@ class Topics:
 
     @classmethod
     def for_station(cls, station: str) -> Topics:
+        if not station or any(c in station for c in "/+#\0"):
+            raise ValueError(f"station {station!r} must be one non-empty MQTT topic level "
+                             "(no '/', '+', '#')")
         base = f"{TOPIC_ROOT}/{station}"
         return cls(state=f"{base}/state", trial=f"{base}/trial", eta=f"{base}/eta")
 
@@ -82,6 +86,7 @@ class Telemetry:
         self._outbox = Outbox(config.backlog)
         self._eta = Decimator(config.eta_rate_hz)
         self._state: dict[str, Any] = {"state": "online"}
+        self._state_at = clock()
         self._online = True
         self._state_pending = True
         self._wake = asyncio.Event()
@@ -98,7 +103,7 @@ class Telemetry:
 
     def publish_state(self, body: Mapping[str, Any]) -> None:
         """Make `body` (e.g. {"state": "running", "reason": None}) the station's state."""
-        self._state = dict(body)
+        self._state, self._state_at = dict(body), self._clock()
         self._state_pending = True
         self._wake.set()
 
@@ -118,9 +123,9 @@ class Telemetry:
     @property
     def stats(self) -> TelemetryStats:
         return TelemetryStats(connected=self._connected, attempts=self._attempts,
-                              connects=self._connects,
-                              published=self._published, queued=len(self._outbox),
-                              dropped=self._outbox.dropped, eta_skipped=self._eta_skipped)
+                              connects=self._connects, published=self._published,
+                              queued=len(self._outbox), dropped=self._outbox.dropped,
+                              eta_skipped=self._eta_skipped)
 
     def _enqueue(self, message: Message) -> None:
         self._outbox.put(message)
@@ -143,7 +148,11 @@ class Telemetry:
                         delay_s = self.config.reconnect_min_s
                         log.info("mqtt.connected", host=self.config.host,
                                  port=self.config.broker_port, station=self.station)
-                        await self._serve(client)
+                        try:
+                            await self._serve(client)
+                        except asyncio.CancelledError:
+                            await self._last_word(client)
+                            raise
                         return
                 except aiomqtt.MqttError as exc:
                     log.warning("mqtt.unavailable", host=self.config.host,
@@ -156,7 +165,8 @@ class Telemetry:
                 finally:
                     self._connected = False
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._closing.wait(), delay_s)
+                    async with asyncio.timeout(delay_s):
+                        await self._closing.wait()
                 delay_s = min(2 * delay_s, self.config.reconnect_max_s)
         finally:
             self._running = False
@@ -170,7 +180,8 @@ class Telemetry:
         self._closing.set()
         if self._running:
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._finished.wait(), timeout_s)
+                async with asyncio.timeout(timeout_s):
+                    await self._finished.wait()
 
     def _client(self) -> aiomqtt.Client:
         config = self.config
@@ -187,9 +198,18 @@ class Telemetry:
                       "reason": "connection lost"})
 
     def _state_payload(self) -> bytes:
-        # Built when sent, so it carries the newest state and the drops counted so far.
-        return dumps({"station": self.station, "online": self._online, "at": self._clock(),
+        # Built when sent, so it carries the newest state and the drops counted so far; `at` is
+        # when the state began.
+        return dumps({"station": self.station, "online": self._online, "at": self._state_at,
                       "dropped": self._outbox.dropped, **self._state})
+
+    async def _last_word(self, client: aiomqtt.Client) -> None:
+        """Cancelled without `close()` (the daemon is going down on an error): leaving now
+        disconnects cleanly, which fires no will, so say what the will would have said."""
+        with contextlib.suppress(Exception):
+            async with asyncio.timeout(1.0):
+                await client.publish(self.topics.state, self._will_payload(), qos=1,
+                                     retain=True)
 
     async def _serve(self, client: aiomqtt.Client) -> None:
         # A publish waiting for its PUBACK does not notice a dead connection; the message
@@ -228,8 +248,7 @@ class Telemetry:
     def _next(self) -> Message | None:
         if self._state_pending:
             self._state_pending = False
-            return Message(self.topics.state, self._state_payload(), qos=1,
-                           retain=True)
+            return Message(self.topics.state, self._state_payload(), qos=1, retain=True)
         return self._outbox.take()
 
     def _give_back(self, message: Message) -> None:
