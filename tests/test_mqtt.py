@@ -259,7 +259,9 @@ async def test_fan_out_sends_every_event_to_pub_and_the_right_ones_to_mqtt(
         sub.setsockopt(zmq.RCVTIMEO, 50)
         telemetry = Telemetry(quick_config(broker.port), "rig1")
         events = FanOutPublisher(pub, telemetry)
+        deadline = time.monotonic() + WAIT_S
         while True:  # PUB drops messages until the subscription has arrived
+            assert time.monotonic() < deadline, "the SUB socket never subscribed"
             events.publish("probe", {})
             with contextlib.suppress(zmq.Again):
                 sub.recv_multipart()
