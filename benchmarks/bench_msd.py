@@ -29,7 +29,8 @@ from plans.models.modal_filter import foh_matrices  # noqa: E402
 N_TRAJECTORIES = 9_822
 DT = 0.004
 N_SAMPLES = 1_500  # 6 s
-SAMPLE = 12  # trajectories for the slow baselines and the accuracy reference
+SAMPLE = 12  # trajectories for the accuracy reference
+IVP_SAMPLE = 3  # solve_ivp takes seconds per trajectory: time a few and extrapolate
 
 
 def random_accelerations(rng: np.random.Generator) -> np.ndarray:
@@ -128,11 +129,12 @@ def main() -> None:
     t_lfilter, eta_lf = best_of(lambda: lfilter_per_mode(model, acc), repeats=1)
     t_rk4, eta_rk4 = best_of(lambda: rk4(model, acc), repeats=1)
     t_ivp_sample, eta_ivp = best_of(
-        lambda: np.array([solve_ivp_one(model, a) for a in sample]), repeats=1)
-    t_ivp = t_ivp_sample / SAMPLE * N_TRAJECTORIES
+        lambda: np.array([solve_ivp_one(model, a) for a in sample[:IVP_SAMPLE]]), repeats=1)
+    t_ivp = t_ivp_sample / IVP_SAMPLE * N_TRAJECTORIES
 
     def err(x: np.ndarray) -> float:
-        return float(np.max(np.abs(x[:SAMPLE] - reference)))
+        rows = min(len(x), SAMPLE)
+        return float(np.max(np.abs(x[:rows] - reference[:rows])))
 
     print(f"batch: {N_TRAJECTORIES} trajectories × {N_SAMPLES} samples (6 s at 4 ms), "
           f"{model.n_modes} modes, one core")
@@ -142,7 +144,7 @@ def main() -> None:
         ("memory floor (one read + write)", t_floor, float("nan")),
         ("lfilter per mode (exact FOH)", t_lfilter, err(eta_lf)),
         ("RK4 fixed step, vectorised", t_rk4, err(eta_rk4)),
-        (f"solve_ivp per trajectory (×{N_TRAJECTORIES // SAMPLE} extrap.)", t_ivp,
+        (f"solve_ivp per trajectory (×{N_TRAJECTORIES // IVP_SAMPLE} extrap.)", t_ivp,
          err(eta_ivp)),
     ]
     for name, seconds, error in rows:
