@@ -35,6 +35,9 @@ class EmulatorConfig(BaseModel):
         default=40, ge=1, le=99,
         description="SCHED_FIFO priority of the tick thread (it stands in for a real-time"
                     " controller); None, or no CAP_SYS_NICE: normal scheduling")
+    max_lag: float = Field(default=0.25, gt=0, le=10,
+                           description="behind its schedule by more than this (s), the controller"
+                                       " restarts its clock instead of catching up")
     heartbeat_timeout: float = Field(default=2.0, gt=0, le=600,
                                      description="hold the robot after this long without a"
                                                  " command-channel message (s)")

@@ -61,7 +61,7 @@ class CyclicState:
     """What the controller publishes after each tick (the RT cyclic data)."""
 
     tick: int
-    t_ns: int  # host monotonic time of the tick
+    t_ns: int  # host monotonic time the tick stands for (its scheduled time)
     last_seq: int  # seq of the last compensation sample applied
     buffer_length: int
     rtc_switch: bool
@@ -261,6 +261,12 @@ class ControllerModel:
             self.last_command_ns = now_ns
 
     # --- the cycle ---------------------------------------------------------------------
+
+    def starving(self) -> bool:
+        """Whether the next tick would be an underrun: RTC streaming, and its FIFO empty."""
+        with self.lock:
+            return (self.rtc_switch and not self.held and self.received_any
+                    and not self.fifo)
 
     def tick(self, now_ns: int) -> CyclicState:
         with self.lock:

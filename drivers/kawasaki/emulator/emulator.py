@@ -7,7 +7,20 @@
 
 Ports default to 0 (the OS picks free ones); the bound addresses are the properties above.
 Fault injection for tests: `drop_link()`, `press_estop()`, `inject_error()`, `stall()`,
-`set_drift_ppm()`, `garble_replies()`, `refuse_connections()`.
+`set_drift_ppm()`, `garble_replies()`, `refuse_connections()`, and `inject_host_stall()` (not a
+fault: what a loaded host does to the tick thread, which the emulator must ride through).
+
+The controller it plays has a clock that never stalls; the thread standing in for it does (a VM's
+scheduler, the GIL). So the cycle runs on a schedule, tick n at t₀ + n·cycle, and each tick is
+stamped with its scheduled time, the time it stands for. A thread that wakes late runs the ticks
+it owes back to back, taking each sample off the wire first. What it must not do is find the FIFO
+empty because it ran ticks faster than the streamer could see them: the streamer keeps `depth`
+samples queued against the last state it saw, so the sample tick n needs is sent once the state of
+tick n − depth is out. A real controller publishes that state on time; an emulator thread that
+was late by L published it L late, and gives the streamer L more: a tick that would starve waits
+until its scheduled time + L, and the catch-up goes at the streamer's refill rate. An empty FIFO
+after that is an underrun the real controller would have had too: the streamer was late.
+Behind by more than `max_lag`, or after `stall()`, the clock starts over from now.
 """
 
 from __future__ import annotations
@@ -17,6 +30,7 @@ import contextlib
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
@@ -32,6 +46,7 @@ from drivers.kawasaki.pose import Pose
 log = structlog.get_logger(__name__)
 
 MotionListener = Callable[[int, Pose], None]
+RETRY_NS = 1_000_000  # how soon a starving catch-up looks for the streamer's samples again
 _Server = TypeVar("_Server", CommandServer, RtcServer)
 
 
@@ -39,7 +54,10 @@ _Server = TypeVar("_Server", CommandServer, RtcServer)
 class MotionSample:
     """The servo's actual motion at one tick."""
 
-    t_ns: int  # host monotonic time of the tick
+    t_ns: int  # host monotonic time the tick was scheduled at (the controller's clock)
+    tick: int  # tick number since the emulator started
+    last_seq: int  # seq of the last compensation sample applied
+    underruns: int  # of the current RTC session
     pose: Pose  # actual tool pose (SI)
     joints: tuple[float, ...]  # actual joints (rad)
     rtc_switch: bool
@@ -58,6 +76,10 @@ class Emulator:
         self._latest_lock = threading.Lock()
         self._stop = threading.Event()
         self._stalled = threading.Event()
+        self._host_stalls: deque[float] = deque()
+        self.clock_restarts = 0  # times the cycle fell more than max_lag behind and started over
+        # how late each recent tick's state went out (ns): the streamer refills against it
+        self._lateness_ns: deque[int] = deque(maxlen=self.config.fifo_capacity)
         self._period_ns = self._drifted_period(self.config.drift_ppm)
         self._thread: threading.Thread | None = None
 
@@ -115,7 +137,8 @@ class Emulator:
     # --- the twin's view ---------------------------------------------------------------
 
     def add_motion_listener(self, callback: MotionListener) -> None:
-        """Call `callback(t_ns, actual_pose)` after every tick, from the tick thread.
+        """Call `callback(t_ns, actual_pose)` after every tick, from the tick thread; `t_ns` is the
+        host monotonic time the tick was scheduled at (see the module docstring).
 
         Keep it short (well under a millisecond): it runs inside the controller's cycle.
         """
@@ -171,6 +194,14 @@ class Emulator:
         else:
             self._stalled.clear()
 
+    def inject_host_stall(self, seconds: float) -> None:
+        """Block the tick thread for `seconds` before its next tick, as a loaded host does now and
+        then. Unlike `stall()` the controller's clock runs on, and the cycle catches up."""
+        if not 0 < seconds <= self.config.max_lag:
+            raise ValueError(f"host stall {seconds} s must be in (0, max_lag ="
+                             f" {self.config.max_lag} s]")
+        self._host_stalls.append(seconds)
+
     def set_drift_ppm(self, ppm: float) -> None:
         if not -5000 <= ppm <= 5000:
             raise ValueError(f"drift {ppm} ppm must be within ±5000")
@@ -186,27 +217,49 @@ class Emulator:
         if priority is not None and hasattr(os, "sched_setscheduler"):
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        deadline = time.monotonic_ns()
+        max_lag_ns = round(self.config.max_lag * 1e9)
+        next_tick = time.monotonic_ns()  # the scheduled time of the next tick
+        wake_at = next_tick
         while not self._stop.is_set():
-            deadline += self._period_ns
-            remaining = deadline - time.monotonic_ns()
+            remaining = wake_at - time.monotonic_ns()
             if remaining > 0:
                 time.sleep(remaining / 1e9)
+            while self._host_stalls:
+                time.sleep(self._host_stalls.popleft())
             if self._stalled.is_set():
                 while self._stalled.is_set() and not self._stop.is_set():
                     time.sleep(0.001)
-                deadline = time.monotonic_ns()
+                next_tick = wake_at = time.monotonic_ns()
                 continue
             now = time.monotonic_ns()
-            state = self.model.tick(now)
-            self._publish(state)
+            if now - next_tick > max_lag_ns:
+                self.clock_restarts += 1
+                log.warning("kawasaki.emulator.clock_restarted", behind_ms=(now - next_tick) / 1e6)
+                next_tick = now
+            while next_tick <= now and self._run_tick(next_tick):
+                next_tick += self._period_ns
+            wake_at = next_tick if next_tick > now else now + RETRY_NS
+
+    def _run_tick(self, scheduled_ns: int) -> bool:
+        """Run the tick scheduled at `scheduled_ns`, unless it would starve before the streamer
+        had the time a real controller gives it (see the module docstring); whether it ran."""
+        assert self.rtc_server is not None
+        self.rtc_server.receive_pending()
+        depth, lateness = self.model.rtc_depth, self._lateness_ns
+        if self.model.starving() and len(lateness) >= depth and \
+                time.monotonic_ns() < scheduled_ns + lateness[-depth]:
+            return False
+        self._publish(self.model.tick(scheduled_ns))
+        lateness.append(max(0, time.monotonic_ns() - scheduled_ns))
+        return True
 
     def _publish(self, state: CyclicState) -> None:
         assert self.rtc_server is not None
         self.rtc_server.publish(state)
         pose = Pose.from_krnx(state.xyzoat)
         with self._latest_lock:
-            self._latest = MotionSample(state.t_ns, pose, state.ang, state.rtc_switch)
+            self._latest = MotionSample(state.t_ns, state.tick, state.last_seq, state.underruns,
+                                        pose, state.ang, state.rtc_switch)
         for listener in list(self._listeners):
             try:
                 listener(state.t_ns, pose)

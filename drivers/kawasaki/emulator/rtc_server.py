@@ -1,14 +1,17 @@
 """The emulator's RTC endpoint: what libkrnx talks to on a real F60 (PROTOCOL.md).
 
 One client at a time on loopback TCP (a new connection replaces the old one). The reader thread
-answers JSON requests and queues compensation samples; the tick thread calls `publish()` with the
-cyclic state after every tick. Every sample received is recorded with its arrival time, so tests
-can prove what was (and was not) sent.
+answers JSON requests and queues compensation samples; the tick thread also takes whatever has
+arrived before each tick (`receive_pending()`), as a real controller reads the wire in its own
+cycle, so a sample that has arrived is in the FIFO however late the reader thread is scheduled.
+The tick thread calls `publish()` with the cyclic state after every tick. Every sample received is
+recorded with its arrival time, so tests can prove what was (and was not) sent.
 """
 
 from __future__ import annotations
 
 import contextlib
+import select
 import socket
 import threading
 import time
@@ -69,9 +72,11 @@ class RtcServer:
         self._listener = socket.create_server((host, port))
         self.address: tuple[str, int] = self._listener.getsockname()[:2]
         self._client: socket.socket | None = None
+        self._reader = FrameReader()
         self._send_lock = threading.Lock()
-        # held while received frames are applied, and by drop_link: a sample is either applied
-        # (and recorded) before the drop, or discarded with the dropped connection
+        # held while frames are read and applied, and by drop_link: a sample is either applied
+        # (and recorded) before the drop, or discarded with the dropped connection; reading under
+        # it keeps the two readers (reader thread, tick thread) from reordering the byte stream
         self._receive_lock = threading.Lock()
         self._running = False
         self._refuse = 0
@@ -139,33 +144,53 @@ class RtcServer:
                 continue
             client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._disconnect()
-            with self._send_lock:
-                self._client = client
+            with self._receive_lock, self._send_lock:
+                self._client, self._reader = client, FrameReader()
             thread = threading.Thread(target=self._serve, args=(client,), name="emu-rtc-client",
                                       daemon=True)
             thread.start()
             self._threads = [t for t in self._threads if t.is_alive()] + [thread]
 
+    def receive_pending(self) -> None:
+        """Apply every frame that has arrived, without waiting (the tick thread, before a tick)."""
+        client = self._client
+        if client is not None:
+            self._receive(client)
+
     def _serve(self, client: socket.socket) -> None:
-        reader = FrameReader()
         try:
-            while self._running:
-                data = client.recv(65536)
-                if not data:
+            while self._running and self._client is client:
+                readable, _, _ = select.select([client], [], [], 0.1)
+                if readable and not self._receive(client):
                     break
-                with self._receive_lock:
-                    if self._client is not client:
-                        break  # dropped: what was still in flight never reached the controller
-                    for kind, payload in reader.feed(data):
+        except (OSError, ValueError):  # closed under select by a drop
+            pass
+        self._disconnect(client)
+
+    def _receive(self, client: socket.socket) -> bool:
+        """Read and apply what has arrived from `client`; False once it is gone."""
+        with self._receive_lock:
+            if self._client is not client:
+                return False  # dropped: what was still in flight never reached the controller
+            try:
+                while True:
+                    try:
+                        data = client.recv(65536, socket.MSG_DONTWAIT)
+                    except (BlockingIOError, InterruptedError):
+                        return True
+                    if not data:
+                        break
+                    for kind, payload in self._reader.feed(data):
                         if kind == COMP_SAMPLE:
                             self._sample(payload)
                         elif kind == JSON:
                             reply = self._request(parse_json(payload))
                             with self._send_lock:
                                 client.sendall(json_frame(reply))
-        except (OSError, ProtocolError):
-            pass
+            except (OSError, ProtocolError):
+                pass
         self._disconnect(client)
+        return False
 
     def _sample(self, payload: bytes) -> None:
         if len(payload) != COMP.size:
