@@ -155,10 +155,17 @@ async def test_estop_then_rtc_switch_drop_then_abort(robot: Robot, emulator: Emu
 
 
 async def test_controller_error_mid_motion_aborts(robot: Robot, emulator: Emulator) -> None:
+    def error_at_sample_20(t_ns: int, pose: Pose) -> None:
+        # in the controller's own cycle, not when the feedback reaches a loaded event loop
+        motion = emulator.latest_motion()
+        if motion is not None and motion.last_seq >= 20 and not emulator.model.error_code:
+            emulator.inject_error(4321)
+
+    emulator.add_motion_listener(error_at_sample_20)
     async with robot.run(cycloid(0.05, 0.6), await robot.pose()) as trial:
-        async for fb in trial:
-            if fb.sent >= 20 and not emulator.model.error_code:
-                emulator.inject_error(4321)
+        async for _ in trial:
+            pass
+    emulator.remove_motion_listener(error_at_sample_20)
     assert trial.result is not None and isinstance(trial.result.fault, RtcSwitchOffError)
     assert trial.result.fault.error_code == 4321
     await robot.reset()

@@ -262,8 +262,14 @@ class Streamer:
     def _poll_controller(self, sent: int) -> tuple[int, MotionData]:
         robot, krnx = self.robot, self.krnx
         try:
-            switch = krnx.get_rtc_switch(robot)
+            # Each getter reads the latest cyclic data, which may change between two calls. An
+            # error drops the switch in the same cycle, so read the error first: a switch seen on
+            # is then never newer than the error code read with it, and a switch seen off with no
+            # error is read again for the error that dropped it.
             error = krnx.get_cur_error_info(robot)
+            switch = krnx.get_rtc_switch(robot)
+            if not switch and not error:
+                error = krnx.get_cur_error_info(robot)
             length = krnx.get_rtc_buffer_length(robot)
             motion = krnx.get_cur_motion_data_ex(robot)
         except KrnxError as exc:
