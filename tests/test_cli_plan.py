@@ -147,7 +147,7 @@ EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "recipes" / "examples")
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
 def test_example_recipes_are_valid_and_their_predictions_are_true(path):
     recipe = Recipe.load(path)
-    assert recipe.meta["generator"] in ("trapezoid", "scurve", "cycloidal")
+    assert recipe.meta["generator"] in ("trapezoid", "scurve", "cycloidal", "ocp")
     summary = summarize(recipe, MODEL)
     assert recipe.meta["predicted_eta_peak"] == pytest.approx(summary["predicted_eta_peak_m"])
     assert recipe.meta["predicted_eta_residual"] == pytest.approx(

@@ -32,7 +32,9 @@ def test_clock_map_recovers_offset_and_drift(drift_ppm: float, offset_s: float,
     host = host0 + 21_000_000_000  # just past the last latch
     device = round(offset_s * 1e9) + round((host - host0) * rate)
     assert abs(clock.to_host(device) - host) < max(3 * jitter_us * 1e3, 10)
-    assert clock.drift_ppm == pytest.approx(1e6 * (1 / rate - 1), abs=0.1 + jitter_us / 50)
+    # A latch midpoint errs by (u₂ − u₁)/2 with u ~ U(0, jitter): σ = jitter/(2√6). Over 32
+    # latches 0.5 s apart, √Σ(t − t̄)² = 26.1 s, so the rate's σ is jitter_us·0.0078 ppm; allow ~6σ.
+    assert clock.drift_ppm == pytest.approx(1e6 * (1 / rate - 1), abs=0.1 + jitter_us / 20)
 
 
 def test_clock_map_needs_a_latch_and_sane_readings() -> None:
