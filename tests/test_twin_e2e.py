@@ -71,14 +71,14 @@ async def record_trial(robot: Robot, camera: SyntheticCamera,
 async def test_vision_recovers_the_twin_eta_on_the_host_time_base() -> None:
     model = MSDModel(tank=TANK)
     truth = LiquidTruth(model)
-    config = RobotConfig()
+    config = RobotConfig(buffer_depth=8)
     world = TwinWorld(truth, axis=config.axis)
     log = MotionLog(world)
     camera = SyntheticCamera(CameraConfig(roi=ROI, synthetic=SYNTHETIC), world.eta_at,
                              tank_length_m=TANK.length)
     async with Emulator() as emulator:
         emulator.add_motion_listener(log)
-        async with Robot.for_emulator(emulator, config) as robot, camera:
+        async with Robot.for_emulator(emulator, config, rt_process=True) as robot, camera:
             frames, result = await record_trial(robot, camera, settle_s=0.6)
 
     # On a heavily loaded machine the driver may abort the stream when the emulator's cyclic

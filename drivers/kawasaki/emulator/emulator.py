@@ -19,7 +19,8 @@ samples queued against the last state it saw, so the sample tick n needs is sent
 tick n − depth is out. A real controller publishes that state on time; an emulator thread that
 was late by L published it L late, and gives the streamer L more: a tick that would starve waits
 until its scheduled time + L, and the catch-up goes at the streamer's refill rate. An empty FIFO
-after that is an underrun the real controller would have had too: the streamer was late.
+after that is an underrun the real controller would have had too: the streamer was late, and the
+ticks keep to the schedule, underrunning, until a sample comes.
 Behind by more than `max_lag`, or after `stall()`, the clock starts over from now.
 """
 
@@ -80,6 +81,9 @@ class Emulator:
         self.clock_restarts = 0  # times the cycle fell more than max_lag behind and started over
         # how late each recent tick's state went out (ns): the streamer refills against it
         self._lateness_ns: deque[int] = deque(maxlen=self.config.fifo_capacity)
+        # in a run of real underruns: the streamer is late, so the ticks that follow keep to the
+        # schedule until a sample comes (waiting on each would let the clock slip tick by tick)
+        self._underrunning = False
         self._period_ns = self._drifted_period(self.config.drift_ppm)
         self._thread: threading.Thread | None = None
 
@@ -246,9 +250,11 @@ class Emulator:
         assert self.rtc_server is not None
         self.rtc_server.receive_pending()
         depth, lateness = self.model.rtc_depth, self._lateness_ns
-        if self.model.starving() and len(lateness) >= depth and \
+        starving = self.model.starving()
+        if starving and not self._underrunning and len(lateness) >= depth and \
                 time.monotonic_ns() < scheduled_ns + lateness[-depth]:
             return False
+        self._underrunning = starving
         self._publish(self.model.tick(scheduled_ns))
         lateness.append(max(0, time.monotonic_ns() - scheduled_ns))
         return True
