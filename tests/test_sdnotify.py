@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -47,6 +49,40 @@ async def test_watchdog_pings_at_half_the_interval(notify_socket) -> None:
         except BlockingIOError:
             break
     assert len(pings) >= 2 and all(p == b"WATCHDOG=1" for p in pings)
+
+
+async def test_a_blocked_event_loop_stops_pinging(notify_socket) -> None:
+    # The pings must come from the loop itself: a pinger thread would keep a hung daemon alive.
+    path, sock = notify_socket
+    arrivals: list[float] = []
+
+    def receive() -> None:
+        sock.settimeout(1.0)
+        while (data := _recv_or_none(sock)) is not None:
+            if data == b"WATCHDOG=1":
+                arrivals.append(time.monotonic())
+
+    receiver = threading.Thread(target=receive)
+    receiver.start()
+    notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000"})
+    task = asyncio.create_task(notifier.watchdog())
+    await asyncio.sleep(0.2)
+    blocked_at = time.monotonic()
+    time.sleep(0.5)  # a blocking call on the loop: a hung daemon
+    unblocked_at = time.monotonic()
+    await asyncio.sleep(0.2)
+    task.cancel()
+    receiver.join()
+
+    assert not any(blocked_at + 0.01 < t < unblocked_at for t in arrivals), arrivals
+    assert any(t < blocked_at for t in arrivals) and any(t >= unblocked_at for t in arrivals)
+
+
+def _recv_or_none(sock: socket.socket) -> bytes | None:
+    try:
+        return sock.recv(4096)
+    except TimeoutError:
+        return None
 
 
 def test_without_a_socket_everything_is_a_no_op() -> None:
