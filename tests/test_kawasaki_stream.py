@@ -12,6 +12,7 @@ import pytest
 
 from drivers.kawasaki.emulator import Emulator, EmulatorConfig, EmulatorError
 from drivers.kawasaki.faults import (
+    KinematicsError,
     KrnxError,
     LinkLostError,
     NotReadyError,
@@ -21,9 +22,10 @@ from drivers.kawasaki.faults import (
     StepLimitError,
 )
 from drivers.kawasaki.kinematics import HOME_JOINTS
-from drivers.kawasaki.krnx import RtcInfo
+from drivers.kawasaki.krnx import KrnxApi, PathIkError, RtcInfo
 from drivers.kawasaki.krnx_codes import KrnxCode
 from drivers.kawasaki.krnx_emulator import EmulatorKrnx
+from drivers.kawasaki.planning import plan_stream
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import Robot, RobotConfig
 from drivers.kawasaki.rt_process import ProcessKrnx
@@ -300,3 +302,36 @@ def test_dead_rt_process_is_a_krnx_link_fault(emulator: Emulator) -> None:
     assert info.value.code in (KrnxCode.E_RT_NOTCONNECT, KrnxCode.E_RT_TIMEOUT)
     assert "RT process died" in str(info.value)
     krnx.close()
+
+
+def axis_path(start: Pose, distances_m: np.ndarray) -> list[tuple[float, ...]]:
+    return [start.translated(d * AXIS).to_krnx() for d in distances_m]
+
+
+def test_path_ik_in_a_few_requests_equals_one_call_per_pose(krnx: EmulatorKrnx) -> None:
+    motion = krnx.get_cur_motion_data_ex(0)
+    path = axis_path(Pose.from_krnx(motion.xyzoat), np.linspace(0.0, 0.15, 150))  # 3 chunks
+    batched = krnx.path_to_joints(0, path, motion.ang_ref)
+    one_by_one = KrnxApi.path_to_joints(krnx, 0, path, motion.ang_ref)  # libkrnx's way
+    assert batched == one_by_one and len(batched) == 150
+    assert krnx.joints_to_xyzoat(0, batched) == KrnxApi.joints_to_xyzoat(krnx, 0, batched)
+
+
+def test_a_path_out_of_reach_names_its_first_unreachable_sample(krnx: EmulatorKrnx) -> None:
+    motion = krnx.get_cur_motion_data_ex(0)
+    start = Pose.from_krnx(motion.xyzoat)
+    path = axis_path(start, np.linspace(0.0, 1.0, 200))  # the MC004N reaches about 0.5 m
+    with pytest.raises(PathIkError) as batched:
+        krnx.path_to_joints(0, path, motion.ang_ref)
+    with pytest.raises(PathIkError) as one_by_one:
+        KrnxApi.path_to_joints(krnx, 0, path, motion.ang_ref)
+    assert 0 < batched.value.index == one_by_one.value.index < len(path)
+    assert batched.value.code == KrnxCode.E_CANNOTCAL
+
+    # The stream planner reports it as the recipe's sample, with s and the target.
+    recipe = cycloid(0.75, 2.0)
+    with pytest.raises(PathIkError) as first_failure:
+        KrnxApi.path_to_joints(krnx, 0, axis_path(start, np.asarray(recipe.s)), motion.ang_ref)
+    with pytest.raises(KinematicsError, match=r"sample \d+ \(s = .* has no IK solution") as plan:
+        plan_stream(krnx, recipe, start, AXIS, motion.ang_ref)
+    assert str(plan.value).startswith(f"sample {first_failure.value.index} ")

@@ -30,6 +30,15 @@ class CompDataRejectedError(KrnxError):
                          f"joint status {bad}; the sample was not sent")
 
 
+class PathIkError(KrnxError):
+    """IK along a path failed; `index` is the first pose without a solution."""
+
+    def __init__(self, index: int, function: str, code: int, detail: str = "") -> None:
+        super().__init__(function, code, f"path pose {index}: {detail}" if detail else
+                         f"path pose {index}")
+        self.index = index
+
+
 @dataclass(frozen=True, slots=True)
 class RtcInfo:
     """TKrnxRtcInfo: cycle (ms), buffer depth (samples), interpolation (1 = linear)."""
@@ -129,6 +138,28 @@ class KrnxApi(ABC):
     @abstractmethod
     def joint_to_xyzoat(self, robot: int, joint: Sequence[float]) -> tuple[float, ...]:
         """krnx_JointToXyzoat: FK."""
+
+    def path_to_joints(self, robot: int, path: Sequence[Sequence[float]],
+                       start_joint: Sequence[float]) -> list[tuple[float, ...]]:
+        """krnx_XyzoatToJoint along `path` (XYZOAT poses), each seeded with the previous solution.
+
+        libkrnx solves one pose per call, which is what this does. An implementation that can
+        solve a stretch of path in one exchange (the emulator's) overrides it with the same
+        results. Raises `PathIkError` with the index of the first pose that has no solution."""
+        joints: list[tuple[float, ...]] = []
+        previous = start_joint
+        for index, xyzoat in enumerate(path):
+            try:
+                previous = self.xyzoat_to_joint(robot, xyzoat, previous)
+            except KrnxError as exc:
+                raise PathIkError(index, exc.function, exc.code, str(exc)) from None
+            joints.append(previous)
+        return joints
+
+    def joints_to_xyzoat(self, robot: int,
+                         joints: Sequence[Sequence[float]]) -> list[tuple[float, ...]]:
+        """krnx_JointToXyzoat for each of `joints`; overridable likewise."""
+        return [self.joint_to_xyzoat(robot, joint) for joint in joints]
 
     @abstractmethod
     def execute(self, robot: int, program: str, exec_num: int = 1, step_num: int = 0) -> None:

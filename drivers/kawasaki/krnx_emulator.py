@@ -30,6 +30,7 @@ from drivers.kawasaki.krnx import (
     KrnxApi,
     MotionData,
     PanelInfo,
+    PathIkError,
     RtcInfo,
     check_return,
 )
@@ -53,6 +54,7 @@ from drivers.kawasaki.rtc_wire import (
 )
 
 STEP_BIT = 0x1  # per-joint status bit of a step over the controller's compensation limit
+PATH_CHUNK = 64  # poses per path request: 64 × 6 numbers stay well inside one frame's payload
 
 
 class EmulatorKrnx(KrnxApi):
@@ -133,6 +135,34 @@ class EmulatorKrnx(KrnxApi):
     def joint_to_xyzoat(self, robot: int, joint: Sequence[float]) -> tuple[float, ...]:
         result = self._request("joint_to_xyzoat", {"robot": robot, "joint": list(joint)})
         return tuple(float(v) for v in result)
+
+    def path_to_joints(self, robot: int, path: Sequence[Sequence[float]],
+                       start_joint: Sequence[float]) -> list[tuple[float, ...]]:
+        """IK along a path in one request per PATH_CHUNK poses, not one per pose: the emulator
+        shares its process with the camera and the vision in simulation, so every round trip
+        waits for the GIL there."""
+        joints: list[tuple[float, ...]] = []
+        previous = [float(v) for v in start_joint]
+        for first in range(0, len(path), PATH_CHUNK):
+            chunk = [[float(v) for v in pose] for pose in path[first:first + PATH_CHUNK]]
+            result = self._request("path_to_joint", {"robot": robot, "path": chunk,
+                                                     "old_joint": previous})
+            solved = [tuple(float(v) for v in joint) for joint in result["joints"]]
+            joints.extend(solved)
+            if (failure := result.get("failed")) is not None:
+                raise PathIkError(first + len(solved), "krnx_XyzoatToJoint",
+                                  int(KrnxCode.E_CANNOTCAL), str(failure))
+            previous = list(solved[-1])
+        return joints
+
+    def joints_to_xyzoat(self, robot: int,
+                         joints: Sequence[Sequence[float]]) -> list[tuple[float, ...]]:
+        poses: list[tuple[float, ...]] = []
+        for first in range(0, len(joints), PATH_CHUNK):
+            chunk = [[float(v) for v in joint] for joint in joints[first:first + PATH_CHUNK]]
+            result = self._request("joints_to_xyzoat", {"robot": robot, "joints": chunk})
+            poses.extend(tuple(float(v) for v in pose) for pose in result)
+        return poses
 
     def execute(self, robot: int, program: str, exec_num: int = 1, step_num: int = 0) -> None:
         self._request("execute", {"robot": robot, "program": program, "exec_num": exec_num,

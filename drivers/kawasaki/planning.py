@@ -4,7 +4,9 @@ The stream layer does not trust the recipe: `check_recipe` re-checks it against 
 own code (not `plans.recipe`'s), so a bug in one check is caught by the other. Then every sample's
 Cartesian target, start + s·axis with the start orientation, goes through the controller's IK
 (`krnx_XyzoatToJoint`, the emulator's kinematics in simulation), each seeded with the previous
-solution so the arm stays on one branch, and a sample of them is checked back through FK.
+solution so the arm stays on one branch, and a sample of them is checked back through FK. The path
+goes to the interface whole (`path_to_joints`), so an implementation that can solve it in a few
+exchanges does; libkrnx's makes one call per sample.
 """
 
 from __future__ import annotations
@@ -15,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.kawasaki.faults import KinematicsError, KrnxError, RecipeRejectedError
-from drivers.kawasaki.krnx import KrnxApi
+from drivers.kawasaki.faults import KinematicsError, RecipeRejectedError
+from drivers.kawasaki.krnx import KrnxApi, PathIkError
 from drivers.kawasaki.pose import Pose
 from plans.recipe import Limits, Recipe
 
@@ -103,22 +105,22 @@ def plan_stream(krnx: KrnxApi, recipe: Recipe, start_pose: Pose, axis: Sequence[
     s = np.asarray(recipe.s, dtype=float)
     positions = start_pose.position + s[:, None] * direction
     base = np.asarray(base_joints, dtype=float)
-    joints = np.empty((len(s), len(base)))
-    previous = base
-    for k, position in enumerate(positions):
-        target = Pose(*position, start_pose.o, start_pose.a, start_pose.t)
-        try:
-            previous = np.asarray(krnx.xyzoat_to_joint(robot, target.to_krnx(), previous))
-        except KrnxError as exc:
-            raise KinematicsError(f"sample {k} (s = {s[k]:.4f} m, target {target}) has no IK"
-                                  f" solution: {exc}") from None
-        joints[k] = previous
-        if k % FK_CHECK_EVERY == 0 or k == len(s) - 1:
-            reached = Pose.from_krnx(krnx.joint_to_xyzoat(robot, previous))
-            if reached.distance_to(target) > FK_TOLERANCE:
-                raise KinematicsError(
-                    f"sample {k}: FK(IK(target)) is {reached.distance_to(target) * 1e3:.3f} mm"
-                    f" from the target (tolerance {FK_TOLERANCE * 1e3:g} mm)")
+    targets = [Pose(*position, start_pose.o, start_pose.a, start_pose.t) for position in positions]
+    try:
+        joints = np.asarray(krnx.path_to_joints(robot, [t.to_krnx() for t in targets], base),
+                            dtype=float).reshape(len(s), len(base))
+    except PathIkError as exc:
+        k = exc.index
+        raise KinematicsError(f"sample {k} (s = {s[k]:.4f} m, target {targets[k]}) has no IK"
+                              f" solution: {exc}") from None
+    checked = sorted({*range(0, len(s), FK_CHECK_EVERY), len(s) - 1})
+    reached = krnx.joints_to_xyzoat(robot, joints[checked].tolist())
+    for k, xyzoat in zip(checked, reached, strict=True):
+        miss = Pose.from_krnx(xyzoat).distance_to(targets[k])
+        if miss > FK_TOLERANCE:
+            raise KinematicsError(
+                f"sample {k}: FK(IK(target)) is {miss * 1e3:.3f} mm from the target"
+                f" (tolerance {FK_TOLERANCE * 1e3:g} mm)")
     return StreamPlan(dt=recipe.dt, start_pose=start_pose, axis=direction, s=s,
                       positions=positions, base_joints=base, joints=joints,
                       comps=joints - base)

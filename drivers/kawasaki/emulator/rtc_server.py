@@ -219,6 +219,19 @@ class RtcServer:
             reply.update(rc=int(KrnxCode.E_BADARGS), detail=str(exc))
         return reply
 
+    def _path_to_joint(self, path: list[Any], old_joint: Any) -> dict[str, Any]:
+        """IK pose by pose, each seeded with the previous solution; the solved prefix and the
+        reason the first unsolvable pose failed (None if all were solved)."""
+        joints: list[list[float]] = []
+        previous = old_joint
+        for xyzoat in path:
+            try:
+                previous = list(self.model.arm.inverse(Pose.from_krnx(xyzoat), near=previous))
+            except KinematicsError as exc:
+                return {"joints": joints, "failed": str(exc)}
+            joints.append(previous)
+        return {"joints": joints, "failed": None}
+
     def _operation(self, op: str, args: dict[str, Any]) -> Any:
         m = self.model
         if op == "hello":
@@ -236,6 +249,10 @@ class RtcServer:
             return list(joints)
         elif op == "joint_to_xyzoat":
             return list(m.arm.forward(args["joint"]).to_krnx())
+        elif op == "path_to_joint":
+            return self._path_to_joint(args["path"], args["old_joint"])
+        elif op == "joints_to_xyzoat":
+            return [list(m.arm.forward(joint).to_krnx()) for joint in args["joints"]]
         elif op == "execute":
             m.execute(str(args["program"]))
         elif op == "ereset":
