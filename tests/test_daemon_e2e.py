@@ -53,7 +53,11 @@ def read_trial(path: Path) -> dict:
 
 
 def test_a_campaign_completes_and_every_file_reads_back(tmp_path: Path) -> None:
-    recipes = [quick_recipe("cyc-a"), quick_recipe("cyc-b", distance=0.15, duration=0.7)]
+    # The last two span the whole workspace (±0.31 m): the first of them repositions to an end,
+    # the second must run back from where it stopped, mirrored.
+    recipes = [quick_recipe("cyc-a"), quick_recipe("cyc-b", distance=0.15, duration=0.7),
+               quick_recipe("edge-a", distance=0.62, duration=1.2),
+               quick_recipe("edge-b", distance=0.62, duration=1.2)]
     with running(tmp_path) as (daemon, client):
         added = client.add(recipes=recipes, name="e2e", policy=QUICK_POLICY)
         ids = added["item_ids"]
@@ -72,7 +76,8 @@ def test_a_campaign_completes_and_every_file_reads_back(tmp_path: Path) -> None:
         n, tail = recipe.n_samples, round(recipe.settle_s / recipe.dt)
         setpoints = [m for _, m in trial["messages"][ROBOT_SETPOINT]]
         assert len(setpoints) == n  # every sample once, in order
-        assert np.allclose([m["s"] for m in setpoints], np.abs(recipe.arrays[0]))
+        direction = -1.0 if result["details"]["mirrored"] else 1.0  # the trial as it ran
+        assert np.allclose([m["s"] for m in setpoints], direction * recipe.arrays[0])
         assert len(trial["messages"][MODEL_ETA]) == n + tail
         # One feedback per cycle; the first cycles fill the 8-deep FIFO several samples at once.
         assert len(trial["messages"][ROBOT_FEEDBACK]) >= n - 8
@@ -101,6 +106,12 @@ def test_a_campaign_completes_and_every_file_reads_back(tmp_path: Path) -> None:
         row = {k: json.loads(v) for k, v in trial["metadata"]["labd.trial"].items()}
         assert row["status"] == "done"
         assert row["peak_eta_measured_m"] == pytest.approx(result["peak_eta_measured_m"])
+
+    placements = [(d["results"][-1]["details"]["mirrored"],
+                   d["results"][-1]["details"].get("repositioned_to_m")) for d in details]
+    assert placements[:2] == [(False, None), (False, None)]
+    assert placements[2] == (False, pytest.approx(-0.31))
+    assert placements[3] == (True, None)  # back to back: no slow move between edge to edge
 
 
 def test_the_queue_survives_a_restart(tmp_path: Path) -> None:

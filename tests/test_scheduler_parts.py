@@ -42,6 +42,21 @@ def test_back_to_back_trials_alternate_direction() -> None:
     assert placement.recipe.distance == pytest.approx(-0.6)
 
 
+@pytest.mark.parametrize("reading_error_m", [-3e-6, 3e-6, 1.5e-4])
+def test_an_arm_at_the_edge_reading_microns_beyond_it_still_alternates(
+        reading_error_m: float) -> None:
+    # The demo's workspace: a 0.6 m trial from −0.29 m ends at the upper edge, +0.31 m.
+    edge = Workspace(lower=-0.31, upper=0.31)
+    placement = place(cycloidal(0.6, 1.2), 0.31 + reading_error_m, edge, alternate=True)
+    assert placement.mirrored and placement.reposition_to is None
+
+
+def test_an_arm_truly_beyond_the_edge_repositions() -> None:
+    edge = Workspace(lower=-0.31, upper=0.31)
+    placement = place(cycloidal(0.6, 1.2), 0.312, edge, alternate=True)
+    assert placement.reposition_to == pytest.approx(-0.29)
+
+
 def test_without_alternation_the_arm_repositions_to_the_nearest_start() -> None:
     recipe = cycloidal(0.6, 1.2)
     placement = place(recipe, 0.6, WORKSPACE, alternate=False)

@@ -17,6 +17,11 @@ from plans.profiles.trapezoid import scurve
 from plans.recipe import Limits, Recipe
 from plans.shaping import shape, zv
 
+AT_REST_TOLERANCE_M = 2e-4
+"""How far outside the workspace a measured position may read and still count as its edge. An arm
+at rest reads back a few µm from its target (servo settling, KRNX's float32 XYZOAT), so a trial
+that ended at the edge would otherwise send the next one on a reposition instead of mirroring."""
+
 
 class Workspace(BaseModel):
     """The stretch of the flask axis the arm may use, from the home pose (m)."""
@@ -35,7 +40,7 @@ class Workspace(BaseModel):
             raise ValueError("the workspace must contain the home position (0 m)")
         return self
 
-    def admits(self, start: float, recipe: Recipe, margin: float = 1e-6) -> bool:
+    def admits(self, start: float, recipe: Recipe, margin: float = AT_REST_TOLERANCE_M) -> bool:
         s, _, _ = recipe.arrays
         return (self.lower - margin <= start + float(s.min())
                 and start + float(s.max()) <= self.upper + margin)
