@@ -147,8 +147,7 @@ class TrialRunner:
                               alternate=item.policy.alternate)
             details["mirrored"] = placement.mirrored
             if placement.reposition_to is not None:
-                pose = await self._reposition(pose, placement)
-                details["repositioned_to_m"] = placement.reposition_to
+                pose = await self._reposition(pose, placement, details)
             if self._abort is not None:
                 return self._aborted_before_motion(started_wall, details)
             # The IK (one controller call per sample) runs while the liquid settles.
@@ -172,10 +171,12 @@ class TrialRunner:
             return self._aborted_before_motion(started_wall, details)
         return await self._record(placement.recipe, pose, plan, started_wall, details)
 
-    async def _reposition(self, pose: Pose, placement: Placement) -> Pose:
+    async def _reposition(self, pose: Pose, placement: Placement,
+                          details: dict[str, Any]) -> Pose:
         ctx = self.ctx
         distance = placement.reposition_to - ctx.geometry.position_of(pose)  # type: ignore[operator]
         recipe = reposition_recipe(distance, ctx.model, ctx.reposition, ctx.limits)
+        details.update(repositioned_to_m=placement.reposition_to, reposition_s=recipe.duration)
         ctx.publish("trial.progress", {"item_id": self.item.item_id, "phase": "reposition",
                                        "distance_m": distance})
         log.info("trial.reposition", distance_m=distance, duration_s=recipe.duration)
