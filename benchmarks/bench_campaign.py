@@ -1,9 +1,10 @@
 """Benchmark: the demo campaign through the real daemon in simulation.
 
 Per trial, the scheduler's overhead is the trial's wall time beyond what the trial itself asks
-for: total − (reposition move, if the campaign needs one + settle wait + motion + recording tail).
-The baseline is that asked-for time, measured in the same run. Also: the gap between one trial's end and the next one's start, the stream's
-period error over the campaign, and frame drops.
+for: total − (the reposition move, if the campaign needs one, + settle wait + motion + recording
+tail). The baseline is that asked-for time, measured in the same run. Also: the gap between one
+trial's end and the next one's start, the stream's period error over the campaign, and frame
+drops.
 """
 
 from __future__ import annotations

@@ -39,6 +39,7 @@ _JSON_MESSAGE_BYTES: Final = 512  # budget charge for a JSON message, before it 
 _JSON_RESERVE_BYTES: Final = 16 * 1024 * 1024
 _UINT32: Final = 2**32
 _BATCH_REST_S: Final = 0.005  # writer rest between passes over the queue (s)
+_WAKE_UP_SLACK_NS: Final = 10_000_000  # a thread on a busy 2-core machine wakes a few ms late
 
 
 class RecordingClosedError(RuntimeError):
@@ -140,10 +141,10 @@ class TrialRecording:
         self._finish_future: Future[Path] | None = None
         self._error: BaseException | None = None
         self._counters = _WriterCounters()
-        # Writer-thread state: when the first message not yet flushed was written, and when the
-        # oldest of them was queued (for the flush latency).
-        self._pending_since_ns: int | None = None
-        self._oldest_pending_ns = 0
+        # Writer-thread state: when the oldest message not yet flushed was queued (None: nothing
+        # pending), and how long recent flushes took (the chunk is compressed then).
+        self._oldest_pending_ns: int | None = None
+        self._flush_cost_ns = 0
         self._cpu_start_s = 0.0
         self._thread = threading.Thread(target=self._run, daemon=True,
                                         name=f"mcap-writer {trial_file.final_path.name}")
@@ -302,8 +303,7 @@ class TrialRecording:
                 if isinstance(item, _Finish):
                     self._complete(item)
                     return
-                if self._write(item) and self._pending_since_ns is None:
-                    self._pending_since_ns = time.monotonic_ns()
+                if self._write(item) and self._oldest_pending_ns is None:
                     self._oldest_pending_ns = item.queued_ns
                 if self._until_flush_s() == 0.0:
                     self._flush()
@@ -318,10 +318,15 @@ class TrialRecording:
             time.sleep(min(_BATCH_REST_S, self._until_flush_s() or _BATCH_REST_S))
 
     def _until_flush_s(self) -> float | None:
-        """Seconds until the pending chunk is due (0.0: now), or None when nothing is pending."""
-        if self._pending_since_ns is None:
+        """Seconds until the pending chunk is due (0.0: now), or None when nothing is pending.
+
+        The interval counts from when the oldest pending message was queued, not written, and
+        the flush starts early by what recent ones took, so the bound holds end to end even when
+        the writer is behind."""
+        if self._oldest_pending_ns is None:
             return None
-        due_ns = self._pending_since_ns + self._flush_interval_ns
+        lead_ns = min(self._flush_cost_ns + _WAKE_UP_SLACK_NS, self._flush_interval_ns // 2)
+        due_ns = self._oldest_pending_ns + self._flush_interval_ns - lead_ns
         return max(0.0, (due_ns - time.monotonic_ns()) / 1e9)
 
     def _write(self, entry: _Entry) -> bool:
@@ -351,20 +356,24 @@ class TrialRecording:
 
     def _flush(self) -> None:
         """Close the chunk of the messages written since the last flush."""
-        if self._pending_since_ns is None or self._error is not None:
+        oldest_ns = self._oldest_pending_ns
+        if oldest_ns is None or self._error is not None:
             return
-        self._pending_since_ns = None
+        self._oldest_pending_ns = None
         counters = self._counters
+        started_ns = time.monotonic_ns()
         try:
             counters.file_bytes = self._file.flush()
         except Exception as exc:
             self._fail(exc)
             return
+        done_ns = time.monotonic_ns()
+        # A slowly forgetting maximum: one quick flush must not cancel the lead a slow one set.
+        self._flush_cost_ns = max(done_ns - started_ns, self._flush_cost_ns * 7 // 8)
         counters.flushes += 1
         counters.cpu_s = time.thread_time() - self._cpu_start_s
         counters.flushed_messages = sum(counters.written.values())
-        counters.max_flush_latency_ns = max(counters.max_flush_latency_ns,
-                                            time.monotonic_ns() - self._oldest_pending_ns)
+        counters.max_flush_latency_ns = max(counters.max_flush_latency_ns, done_ns - oldest_ns)
 
     def _complete(self, finish: _Finish) -> None:
         if self._error is None:
