@@ -56,13 +56,13 @@ def main() -> int:
         rows.append((item["recipe_name"], total, reposition, asked, total - asked,
                      result["stream_jitter_p99_s"], result["details"]["stream"]["max_s"],
                      result["details"]["stream"]["missed_cycles"], result["frame_drops"],
-                     result["details"]["frames"]))
+                     result["details"]["frames"], result["details"]["recorder"]["dropped"]))
         starts.append(result["started_at"])
         ends.append(result["finished_at"])
 
     print(f"{'trial':<22}{'total s':>9}{'reposition s':>14}{'asked s':>9}{'overhead s':>12}"
           f"{'ratio':>8}{'jitter p99 ms':>15}{'max ms':>8}{'missed':>8}{'drops':>7}{'frames':>8}")
-    for name, total, reposition, asked, over, p99, worst, missed, drops, frames in rows:
+    for name, total, reposition, asked, over, p99, worst, missed, drops, frames, _ in rows:
         print(f"{name:<22}{total:>9.3f}{reposition:>14.3f}{asked:>9.3f}{over:>12.3f}"
               f"{over / asked:>8.3f}"
               f"{p99 * 1e3:>15.3f}{worst * 1e3:>8.2f}{missed:>8}{drops:>7}{frames:>8}")
@@ -72,7 +72,8 @@ def main() -> int:
           f" s (target < 0.5 s); between trials: mean {gaps.mean():.3f} s, max {gaps.max():.3f} s")
     print(f"stream over the campaign: worst p99 {max(r[5] for r in rows) * 1e3:.3f} ms, "
           f"missed cycles {sum(r[7] for r in rows)}; frame drops {sum(r[8] for r in rows)} of "
-          f"{sum(r[9] + r[8] for r in rows)}")
+          f"{sum(r[9] + r[8] for r in rows)} (camera); messages the recorder dropped "
+          f"{sum(r[10] for r in rows)}")
     return 0
 
 
