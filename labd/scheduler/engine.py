@@ -124,11 +124,13 @@ class RunEngine:
             with structlog.contextvars.bound_contextvars(
                     trial_id=item.item_id, campaign=item.campaign, recipe=item.recipe.name):
                 log.info("trial.start", attempt=item.attempt)
+                # The runner stays current until its result is in the journal: shutdown waits
+                # for that, so a SIGTERM never exits between a trial's end and its record.
                 try:
                     outcome = await self._runner.run()
+                    await self._conclude(item.item_id, item.campaign_id, outcome)
                 finally:
                     self._runner = None
-                await self._conclude(item.item_id, item.campaign_id, outcome)
                 log.info("trial.end", status=outcome.result.status, error=outcome.result.error,
                          peak_measured_m=outcome.result.peak_eta_measured_m,
                          peak_predicted_m=outcome.result.peak_eta_predicted_m)
