@@ -9,7 +9,6 @@ current trial under control (it is requeued), then everything is flushed and clo
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import io
 import re
 import signal
@@ -164,12 +163,16 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
             await engine.shutdown("daemon stopping")
             if telemetry is not None:
                 await telemetry.close()
-            await _cancel(tasks)
+            # A task that failed while the daemon stopped (the engine concluding the aborted trial,
+            # say) is reported, and the exit code says so: systemd and the operator must see it.
+            failures = await _cancel(tasks)
+            for name, error in failures:
+                log.error("daemon.task_failed", task=name, error=repr(error), exc_info=error)
             if pump is not None:
                 pump.close()
         await recorder.shutdown()
         sockets.close()
-        return 0
+        return 1 if failures else 0
     finally:
         await _cancel(tasks)
         context.term()
@@ -185,12 +188,19 @@ def _log_tasks() -> None:
         log.warning("daemon.task", task=task.get_name(), stack=stack.getvalue())
 
 
-async def _cancel(tasks: list[asyncio.Task[Any]]) -> None:
+async def _cancel(tasks: list[asyncio.Task[Any]]) -> list[tuple[str, Exception]]:
+    """Cancel `tasks` and wait for them; returns those that had failed, by name."""
     for task in tasks:
         task.cancel()
+    failures: list[tuple[str, Exception]] = []
     for task in tasks:
-        with contextlib.suppress(asyncio.CancelledError, Exception):
+        try:
             await task
+        except asyncio.CancelledError:
+            pass
+        except Exception as exc:
+            failures.append((task.get_name(), exc))
+    return failures
 
 
 def main(settings: Settings) -> int:

@@ -9,10 +9,12 @@ stuck (a blocking call, a deadlock) stops pinging and systemd restarts it. Witho
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import os
 import socket
 from collections.abc import Mapping
+
+STATE_SEND_WAIT_S = 1.0
+"""How long READY and STOPPING may wait for room in the notify socket's queue (s)."""
 
 
 class Notifier:
@@ -24,6 +26,7 @@ class Notifier:
         # '@' names a socket in the abstract namespace, spelled with a leading NUL byte.
         self._address = "\0" + address[1:] if address.startswith("@") else address
         self._socket: socket.socket | None = None
+        self.dropped = 0  # messages not sent because the reader's queue was full
         if self._address:
             self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
         usec = env.get("WATCHDOG_USEC", "")
@@ -37,14 +40,22 @@ class Notifier:
     def enabled(self) -> bool:
         return self._socket is not None
 
-    def notify(self, **fields: str | int) -> None:
-        """Send `KEY=value` lines, e.g. notify(READY=1, STATUS="running")."""
+    def notify(self, *, wait_s: float = STATE_SEND_WAIT_S, **fields: str | int) -> None:
+        """Send `KEY=value` lines, e.g. notify(READY=1, STATUS="running").
+
+        A reader that falls behind fills its queue (net.unix.max_dgram_qlen, often 10 datagrams);
+        the send then waits at most `wait_s` and the message is dropped (and counted), so the
+        event loop is never frozen by it."""
         if self._socket is None:
             return
         message = "\n".join(f"{key}={value}" for key, value in fields.items())
-        # systemd may be gone already (during shutdown); there is nothing useful to do then.
-        with contextlib.suppress(OSError):
+        self._socket.settimeout(wait_s)
+        try:
             self._socket.sendto(message.encode(), self._address)
+        except (BlockingIOError, TimeoutError):
+            self.dropped += 1
+        except OSError:
+            pass  # systemd may be gone already (during shutdown): nothing useful to do then
 
     def ready(self, status: str = "running") -> None:
         self.notify(READY=1, STATUS=status, MAINPID=os.getpid())
@@ -52,15 +63,12 @@ class Notifier:
     def stopping(self, status: str = "stopping") -> None:
         self.notify(STOPPING=1, STATUS=status)
 
-    def status(self, text: str) -> None:
-        self.notify(STATUS=text)
-
     async def watchdog(self) -> None:
         """Ping WATCHDOG=1 at half the configured interval, from the event loop, forever."""
         if self.watchdog_interval_s is None or self._socket is None:
             return
         while True:
-            self.notify(WATCHDOG=1)
+            self.notify(wait_s=0.0, WATCHDOG=1)  # a missed ping is made good by the next one
             await asyncio.sleep(self.watchdog_interval_s)
 
     def close(self) -> None:

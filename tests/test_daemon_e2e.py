@@ -174,9 +174,12 @@ def test_sigterm_mid_trial_stops_it_cleanly(tmp_path: Path) -> None:
     assert not list((daemon.data_dir / "term").glob("*.part"))
     with sqlite3.connect(tmp_path / "state" / "labd.db") as db:
         state, = db.execute("SELECT state FROM items WHERE id = ?", (item,)).fetchone()
-        status, path = db.execute(
-            "SELECT status, file_path FROM results WHERE item_id = ?", (item,)).fetchone()
-    assert state == "queued" and status == "aborted"  # requeued, not lost
+        results = db.execute("SELECT status, file_path FROM results WHERE item_id = ?"
+                             " ORDER BY id", (item,)).fetchall()
+    assert len(results) == 1, (results, daemon.log_tail())
+    (status, path), = results
+    assert state == "queued" and status == "aborted", daemon.log_tail()  # requeued, not lost
+    assert path is not None, daemon.log_tail()
     trial = read_trial(Path(path))
     kinds = [m["kind"] for _, m in trial["messages"][TRIAL_EVENT]]
     assert "aborted" in kinds and kinds[-1] == "finished"

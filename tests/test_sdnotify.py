@@ -96,3 +96,19 @@ def test_watchdog_for_another_pid_is_ignored(notify_socket) -> None:
     notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000",
                          "WATCHDOG_PID": "1"})
     assert notifier.watchdog_interval_s is None
+
+
+def test_a_reader_that_falls_behind_never_blocks_the_sender(notify_socket) -> None:
+    # Nobody reads: the queue (net.unix.max_dgram_qlen, often 10) fills. A blocking send would
+    # then freeze the daemon's event loop; pings are dropped and counted instead.
+    path, _ = notify_socket
+    notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000"})
+    sender = threading.Thread(target=lambda: [notifier.notify(wait_s=0.0, WATCHDOG=1)
+                                              for _ in range(2000)], daemon=True)
+    sender.start()
+    sender.join(timeout=30)
+    assert not sender.is_alive(), "the sender blocked on a full notify socket"
+    assert notifier.dropped > 0
+    notifier.stopping()  # a state message waits a little for room, then gives up too
+    assert notifier.dropped > 1
+    notifier.close()
