@@ -1,8 +1,8 @@
 """The emulator's side of the AS command channel: what labd_srv.as does on the F60.
 
-A listening socket and one thread per client. Every request line gets exactly one reply line
-(PROTOCOL.md). Fault injection: `garble(n)` sends n garbage replies, `drop_connections()` cuts
-every client, `refuse(n)` closes the next n connections as soon as they are accepted.
+Any number of clients, one thread each (`Listener`). Every request line gets exactly one reply
+line (PROTOCOL.md). Fault injection: `garble(n)` sends n garbage replies, `drop_connections()`
+cuts every client, `refuse(n)` closes the next n connections as soon as they are accepted.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from drivers.kawasaki.emulator.controller import (
     ControllerModel,
     RefusedError,
 )
+from drivers.kawasaki.emulator.listener import Listener
 from drivers.kawasaki.protocol import (
     MAX_LINE,
     ErrorCode,
@@ -33,45 +34,22 @@ from drivers.kawasaki.protocol import (
 GARBAGE = b"\xff\xfe garbage \x00 not a reply\n"
 
 
-class CommandServer:
+class CommandServer(Listener):
     def __init__(self, model: ControllerModel, host: str = "127.0.0.1", port: int = 0,
                  clock: Callable[[], int] = time.monotonic_ns) -> None:
+        super().__init__("emu-command", host, port)
         self.model = model
         self.clock = clock
-        self._listener = socket.create_server((host, port))
-        self.address: tuple[str, int] = self._listener.getsockname()[:2]
         self._clients: set[socket.socket] = set()
         self._lock = threading.Lock()
         self._garble = 0
-        self._refuse = 0
-        self._running = False
-        self._threads: list[threading.Thread] = []
         self.requests_served = 0
-
-    def start(self) -> None:
-        self._running = True
-        thread = threading.Thread(target=self._accept_loop, name="emu-command-accept", daemon=True)
-        thread.start()
-        self._threads.append(thread)
-
-    def stop(self) -> None:
-        self._running = False
-        with contextlib.suppress(OSError):  # on Linux, shutdown wakes the blocked accept()
-            self._listener.shutdown(socket.SHUT_RDWR)
-        self._listener.close()
-        self.drop_connections()
-        for thread in self._threads:
-            thread.join(timeout=1.0)
 
     # --- fault injection ---------------------------------------------------------------
 
     def garble(self, count: int = 1) -> None:
         with self._lock:
             self._garble += count
-
-    def refuse(self, count: int) -> None:
-        with self._lock:
-            self._refuse += count
 
     def drop_connections(self) -> None:
         with self._lock:
@@ -82,24 +60,12 @@ class CommandServer:
 
     # --- serving -----------------------------------------------------------------------
 
-    def _accept_loop(self) -> None:
-        while self._running:
-            try:
-                client, _ = self._listener.accept()
-            except OSError:
-                return
-            with self._lock:
-                refuse = self._refuse > 0
-                self._refuse -= refuse
-                if not refuse:
-                    self._clients.add(client)
-            if refuse:
-                client.close()
-                continue
-            thread = threading.Thread(target=self._serve, args=(client,),
-                                      name="emu-command-client", daemon=True)
-            thread.start()
-            self._threads = [t for t in self._threads if t.is_alive()] + [thread]
+    def _admit(self, client: socket.socket) -> None:
+        with self._lock:
+            self._clients.add(client)
+
+    def _disconnect_all(self) -> None:
+        self.drop_connections()
 
     def _serve(self, client: socket.socket) -> None:
         buffer = b""

@@ -28,6 +28,7 @@ from drivers.kawasaki.emulator.controller import (
     CyclicState,
     RefusedError,
 )
+from drivers.kawasaki.emulator.listener import Listener
 from drivers.kawasaki.faults import KinematicsError, ProtocolError
 from drivers.kawasaki.krnx_codes import KrnxCode
 from drivers.kawasaki.pose import Pose
@@ -64,13 +65,12 @@ def state_frame(state: CyclicState) -> StateFrame:
                       state.ang, state.ang_ref, state.xyzoat, state.xyzoat_ref, panel)
 
 
-class RtcServer:
+class RtcServer(Listener):
     def __init__(self, model: ControllerModel, host: str = "127.0.0.1", port: int = 0,
                  clock: Callable[[], int] = time.monotonic_ns) -> None:
+        super().__init__("emu-rtc", host, port)
         self.model = model
         self.clock = clock
-        self._listener = socket.create_server((host, port))
-        self.address: tuple[str, int] = self._listener.getsockname()[:2]
         self._client: socket.socket | None = None
         self._reader = FrameReader()
         self._send_lock = threading.Lock()
@@ -78,35 +78,14 @@ class RtcServer:
         # (and recorded) before the drop, or discarded with the dropped connection; reading under
         # it keeps the two readers (reader thread, tick thread) from reordering the byte stream
         self._receive_lock = threading.Lock()
-        self._running = False
-        self._refuse = 0
-        self._threads: list[threading.Thread] = []
         self.received: deque[ReceivedSample] = deque(maxlen=200_000)
         self.link_drops: list[int] = []  # monotonic ns of every injected drop
-
-    def start(self) -> None:
-        self._running = True
-        thread = threading.Thread(target=self._accept_loop, name="emu-rtc-accept", daemon=True)
-        thread.start()
-        self._threads.append(thread)
-
-    def stop(self) -> None:
-        self._running = False
-        with contextlib.suppress(OSError):  # on Linux, shutdown wakes the blocked accept()
-            self._listener.shutdown(socket.SHUT_RDWR)
-        self._listener.close()
-        self._disconnect()
-        for thread in self._threads:
-            thread.join(timeout=1.0)
 
     def drop_link(self) -> None:
         """Cut the client's connection now (the cable is pulled)."""
         with self._receive_lock:
             self.link_drops.append(self.clock())
             self._disconnect()
-
-    def refuse(self, count: int) -> None:
-        self._refuse += count
 
     @property
     def connected(self) -> bool:
@@ -132,24 +111,15 @@ class RtcServer:
             client.shutdown(socket.SHUT_RDWR)
         client.close()
 
-    def _accept_loop(self) -> None:
-        while self._running:
-            try:
-                client, _ = self._listener.accept()
-            except OSError:
-                return
-            if self._refuse > 0:
-                self._refuse -= 1
-                client.close()
-                continue
-            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._disconnect()
-            with self._receive_lock, self._send_lock:
-                self._client, self._reader = client, FrameReader()
-            thread = threading.Thread(target=self._serve, args=(client,), name="emu-rtc-client",
-                                      daemon=True)
-            thread.start()
-            self._threads = [t for t in self._threads if t.is_alive()] + [thread]
+    def _admit(self, client: socket.socket) -> None:
+        """One client at a time: a new connection replaces the old one."""
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._disconnect()
+        with self._receive_lock, self._send_lock:
+            self._client, self._reader = client, FrameReader()
+
+    def _disconnect_all(self) -> None:
+        self._disconnect()
 
     def receive_pending(self) -> None:
         """Apply every frame that has arrived, without waiting (the tick thread, before a tick)."""
