@@ -32,8 +32,8 @@ from labd.recorder import Recorder
 from labd.scheduler.engine import RunEngine
 from labd.scheduler.frames import FramePump
 from labd.scheduler.settle import SettleMonitor
-from labd.scheduler.trial import TrialContext
-from labd.sdnotify import Notifier
+from labd.scheduler.trial import Publish, TrialContext
+from labd.sdnotify import Notifier, reporting
 from labd.station import Station, open_station
 from labd.telemetry import Telemetry
 from labd.telemetry.events import FanOutPublisher
@@ -81,13 +81,13 @@ async def _recover(journal: AsyncJournal, recorder: Recorder) -> None:
 
 
 def _trial_context(settings: Settings, station: Station, recorder: Recorder,
-                   events: EventPublisher, monitor: SettleMonitor | None,
+                   publish: Publish, monitor: SettleMonitor | None,
                    pump: FramePump | None) -> TrialContext:
     return TrialContext(
         robot=station.robot, recorder=recorder, model=settings.msd_model(),
         limits=settings.limits, geometry=station.geometry,
         workspace=settings.scheduler.workspace, reposition=settings.scheduler.reposition,
-        publish=events.publish, config_snapshot=settings.model_dump(mode="json"),
+        publish=publish, config_snapshot=settings.model_dump(mode="json"),
         pump=pump, settle_monitor=monitor,
         calibration=(station.extractor.calibration.model_dump(mode="json")
                      if station.extractor.calibration is not None else None))
@@ -131,8 +131,9 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
                 pump = FramePump(station.camera, station.extractor)
                 pump.attach(monitor)  # type: ignore[arg-type]
                 pump.attach(EtaPublisher(events))
-            ctx = _trial_context(settings, station, recorder, events, monitor, pump)
-            engine = RunEngine(journal, ctx, events.publish)
+            publish = reporting(notifier, events.publish)
+            ctx = _trial_context(settings, station, recorder, publish, monitor, pump)
+            engine = RunEngine(journal, ctx, publish)
             handlers = Handlers(journal, engine, model=ctx.model, limits=settings.limits,
                                 events=events)
             server = ApiServer(handlers, router, guard=sockets.guard,
@@ -175,7 +176,9 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
         return 1 if failures else 0
     finally:
         await _cancel(tasks)
-        context.term()
+        # destroy, not term: after a failure the API's sockets are still open, and term() would
+        # wait for them forever (the process would hang instead of exiting for systemd).
+        context.destroy(linger=0)
         journal.close()
         notifier.close()
 

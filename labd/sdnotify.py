@@ -11,7 +11,8 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 STATE_SEND_WAIT_S = 1.0
 """How long READY and STOPPING may wait for room in the notify socket's queue (s)."""
@@ -75,3 +76,26 @@ class Notifier:
         if self._socket is not None:
             self._socket.close()
             self._socket = None
+
+
+def status_line(topic: str, body: Mapping[str, Any]) -> str | None:
+    """What `systemctl status labd` shows for a daemon event (None: no change)."""
+    if topic == "state":
+        reason = body.get("reason")
+        return f"{body['state']}: {reason}" if reason else str(body["state"])
+    if topic == "trial.started":
+        return f"running trial {body['item_id']}: {body['recipe']}"
+    if topic == "trial.finished":
+        return f"trial {body['item_id']} {body['status']}"
+    return None
+
+
+def reporting(notifier: Notifier,
+              publish: Callable[[str, Mapping[str, Any]], None]
+              ) -> Callable[[str, Mapping[str, Any]], None]:
+    """`publish`, also mirroring the run's state and trials into STATUS=."""
+    def publish_and_report(topic: str, body: Mapping[str, Any]) -> None:
+        publish(topic, body)
+        if (line := status_line(str(topic), body)) is not None:
+            notifier.notify(wait_s=0.0, STATUS=line)
+    return publish_and_report

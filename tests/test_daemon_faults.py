@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+from drivers.ids.synthetic import SyntheticCamera
 from labd.api.client import AsyncClient, add_params
 from labd.cli.demo import daemon_environment
 from labd.config import load_settings
@@ -104,3 +105,36 @@ async def test_a_fault_aborts_the_trial_and_pauses_the_campaign(
         await until(finished, 90, "the retried trial")
         results = (await client.call("queue.get", {"id": item}))["results"]
         assert [r["status"] for r in results] == ["failed", "done"]
+
+
+async def test_a_camera_outage_fails_the_trial_and_pauses_the_campaign(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The arm finishes its move (losing the camera is no reason to stop it), but the trial's
+    # measurement has a hole: the trial fails with the camera's fault and the campaign pauses.
+    recipe = quick_recipe("long", distance=0.3, duration=3.0, settle_s=0.3)
+    async with daemon_in_loop(tmp_path, monkeypatch) as (station, client):
+        camera = station.camera
+        assert isinstance(camera, SyntheticCamera)
+        added = await client.call("queue.add", add_params(recipe=recipe, name="faults",
+                                                          policy=QUICK_POLICY))
+        item = added["item_ids"][0]
+        await until(lambda: recording_started(tmp_path), 60, "the trial's recording")
+        camera.inject_outage(1.5)
+
+        async def paused() -> dict[str, Any] | None:
+            status = await client.call("status")
+            return status if status["run"]["state"] == "paused" else None
+
+        status = await until(paused, 30, "the run to pause")
+        assert f"trial {item} faulted: camera: no frame within" in status["run"]["reason"]
+        first = (await client.call("queue.get", {"id": item}))["results"][0]
+        assert first["status"] == "failed" and first["error"].startswith("camera: ")
+        assert first["details"]["samples_sent"] == recipe.n_samples  # the move was completed
+        assert first["frame_drops"] >= 180  # 1.5 s at 180 fps, give or take the edges
+
+        await client.call("run.resume")  # the camera is back: the retry runs and completes
+
+        async def finished() -> bool:
+            return (await client.call("queue.get", {"id": item}))["item"]["state"] == "done"
+
+        await until(finished, 90, "the retried trial")

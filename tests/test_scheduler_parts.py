@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from drivers.ids.config import Roi
-from drivers.ids.source import Frame
+from drivers.ids.source import CameraError, EndOfStreamError, Frame
+from labd.scheduler import frames
+from labd.scheduler.frames import FramePump
 from labd.scheduler.placement import (
     PlacementError,
     RepositionConfig,
@@ -152,3 +154,46 @@ def test_metrics_need_enough_frames() -> None:
     recipe = cycloidal(0.6, 1.2)
     prediction = predict(MODEL, recipe.arrays[2], recipe.dt, 0, tail_s=0.5)
     assert trial_metrics(prediction, np.array([1, 2], np.int64), np.array([1e-3, 2e-3])) is None
+
+
+class FlakyCamera:
+    """A frame source whose acquisition fails once, then delivers `frames` frames."""
+
+    def __init__(self, frames: int) -> None:
+        self.calls: list[str] = []
+        self._failed = False
+        self._left = frames
+
+    async def start(self) -> None:
+        self.calls.append("start")
+
+    async def stop(self) -> None:
+        self.calls.append("stop")
+
+    async def next_frame(self) -> Frame:
+        if not self._failed:
+            self._failed = True
+            raise CameraError("acquisition failed: USB transfer error")
+        if self._left == 0:
+            raise EndOfStreamError("done")
+        self._left -= 1
+        return _frame(3 - self._left, 0)
+
+
+class ConstantExtractor:
+    def extract(self, image: np.ndarray) -> SurfaceFit:
+        return _fit(0.001)
+
+
+async def test_a_failed_acquisition_is_counted_and_restarted_not_fatal(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(frames, "RESTART_BACKOFF_S", 0.0)
+    camera = FlakyCamera(frames=3)
+    pump = FramePump(camera, ConstantExtractor())  # type: ignore[arg-type]
+    seen: list[int] = []
+    pump.attach(lambda frame, fit: seen.append(frame.frame_id))
+    await pump.run()  # returns at the end of the stream
+    pump.close()
+    assert camera.calls == ["start", "stop", "start", "stop"]  # restarted once, stopped at end
+    assert pump.faults == 1 and pump.last_fault == "camera: acquisition failed: USB transfer error"
+    assert seen == [1, 2, 3]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from labd.sdnotify import Notifier
+from labd.sdnotify import Notifier, reporting, status_line
 
 
 @pytest.fixture
@@ -111,4 +111,26 @@ def test_a_reader_that_falls_behind_never_blocks_the_sender(notify_socket) -> No
     assert notifier.dropped > 0
     notifier.stopping()  # a state message waits a little for room, then gives up too
     assert notifier.dropped > 1
+    notifier.close()
+
+
+def test_status_lines_follow_the_run() -> None:
+    assert status_line("state", {"state": "idle", "reason": None}) == "idle"
+    assert status_line("state", {"state": "paused", "reason": "trial 3 faulted: E-stop"}) == \
+        "paused: trial 3 faulted: E-stop"
+    assert status_line("trial.started", {"item_id": 3, "recipe": "scurve-928ms"}) == \
+        "running trial 3: scurve-928ms"
+    assert status_line("trial.finished", {"item_id": 3, "status": "done"}) == "trial 3 done"
+    assert status_line("eta", {"eta_m": 0.001}) is None
+
+
+def test_reporting_publishes_everything_and_reports_what_systemd_shows(notify_socket) -> None:
+    path, sock = notify_socket
+    published: list[str] = []
+    notifier = Notifier({"NOTIFY_SOCKET": str(path)})
+    publish = reporting(notifier, lambda topic, body: published.append(topic))
+    publish("eta", {"eta_m": 0.001})
+    publish("trial.started", {"item_id": 7, "recipe": "cyc"})
+    assert published == ["eta", "trial.started"]
+    assert sock.recv(4096) == b"STATUS=running trial 7: cyc"  # eta sent nothing
     notifier.close()

@@ -293,6 +293,12 @@ def test_the_service_notifies_pings_authenticates_and_stops(service: Service,
     service.process.send_signal(signal.SIGCONT)
     assert service.notify.wait_for("WATCHDOG", timeout_s=10)["WATCHDOG"] == "1"
 
+    # `systemctl status` follows the run: the state, then the trial it is on.
+    with Client(service.endpoint, keys=service_keys.client("operator")) as operator:
+        operator.call("queue.start")
+    assert service.notify.wait_for("STATUS")["STATUS"] == "running"
+    assert service.notify.wait_for("STATUS")["STATUS"] == "running trial 1: service-check"
+
     service.process.send_signal(signal.SIGTERM)
     assert service.notify.wait_for("STOPPING")["STOPPING"] == "1"
     assert service.process.wait(60) == 0, service.log_tail()

@@ -87,6 +87,12 @@ class SyntheticCamera(FrameSource):
         self._draw: Callable[[float, np.random.Generator],
                              tuple[NDArray[np.uint8], GroundTruth]] | None = None
         self.clock_map = ClockMap()
+        self._outage_until_ns = 0
+
+    def inject_outage(self, seconds: float) -> None:
+        """Fault injection: deliver no frame exposed in the next `seconds` (a USB hiccup; the
+        frame ids skip them, so they count as drops)."""
+        self._outage_until_ns = self._clock() + round(seconds * 1e9)
 
     def _open(self) -> None:
         """Nothing to open: the renderer is set up when the ROI is applied."""
@@ -127,8 +133,8 @@ class SyntheticCamera(FrameSource):
             if frame_id >= next_latch:
                 next_latch = frame_id + latch_every
                 self.clock_map.add(self._latch(device, exposure_ns, rng, syn))
-            lost = frame_id in dropped or (syn.drop_probability > 0
-                                           and rng.random() < syn.drop_probability)
+            lost = (frame_id in dropped or exposure_ns < self._outage_until_ns
+                    or (syn.drop_probability > 0 and rng.random() < syn.drop_probability))
             if not lost:
                 eta = float(self.eta_at(exposure_ns))
                 image, truth = draw(eta, rng)

@@ -102,6 +102,7 @@ class TrialEventKind(StrEnum):
     MOTION_DONE = "motion_done"
     SETTLED = "settled"
     ABORTED = "aborted"
+    FAULT = "fault"  # something failed without stopping the motion (the camera, say)
     FINISHED = "finished"
 
 

@@ -203,7 +203,8 @@ class TrialRecording:
         return self._put_json(topics.MODEL_ETA, t_ns, topics.ModelEta.model_validate(predictions))
 
     def event(self, t_ns: int, kind: str, **detail: Any) -> bool:
-        """Queue a trial event: `kind` one of started, motion_done, settled, aborted, finished;
+        """Queue a trial event: `kind` one of started, motion_done, settled, aborted, fault,
+        finished;
         `detail` any JSON values (finite numbers only)."""
         message = topics.TrialEvent.model_validate({"kind": kind, "detail": detail})
         return self._put_json(topics.TRIAL_EVENT, t_ns, message)

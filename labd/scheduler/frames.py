@@ -3,6 +3,10 @@
 Listeners are the open trial's capture (which records the image and its η), the settle monitor
 and the live η publisher. The vision runs on a worker thread of its own, so the event loop stays
 free for the API, the stream's feedback and the recorder while a frame is measured.
+
+A camera that goes silent (a host stall, a USB hiccup) or fails does not stop the pump, let alone
+the daemon: each fault is counted with its message (`faults`, `last_fault`), a failed
+acquisition is restarted after `RESTART_BACKOFF_S`, and a trial that saw a fault fails with it.
 """
 
 from __future__ import annotations
@@ -13,13 +17,15 @@ from concurrent.futures import ThreadPoolExecutor
 
 import structlog
 
-from drivers.ids.source import EndOfStreamError, Frame, FrameSource
+from drivers.ids.source import CameraError, EndOfStreamError, Frame, FrameSource, FrameTimeoutError
 from labd.vision.extractor import SurfaceExtractor
 from labd.vision.fit import SurfaceFit
 
 log = structlog.get_logger("labd.frames")
 
 FrameListener = Callable[[Frame, SurfaceFit], None]
+
+RESTART_BACKOFF_S = 1.0
 
 
 class FramePump:
@@ -32,6 +38,8 @@ class FramePump:
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="labd-vision")
         self.frames_seen = 0
         self.last_fit: SurfaceFit | None = None
+        self.faults = 0  # camera faults so far (no frame in time, acquisition failed)
+        self.last_fault: str | None = None
 
     def attach(self, listener: FrameListener) -> None:
         self._listeners.append(listener)
@@ -51,6 +59,13 @@ class FramePump:
                 except EndOfStreamError:
                     log.info("camera.end_of_stream")
                     return
+                except FrameTimeoutError as exc:
+                    self._fault(exc)
+                    continue
+                except CameraError as exc:
+                    self._fault(exc)
+                    await self._restart()
+                    continue
                 fit = await loop.run_in_executor(self._executor, self.extractor.extract,
                                                  frame.image)
                 self.frames_seen += 1
@@ -59,6 +74,19 @@ class FramePump:
                     listener(frame, fit)
         finally:
             await self.camera.stop()
+
+    def _fault(self, error: CameraError) -> None:
+        self.faults += 1
+        self.last_fault = f"camera: {error}"
+        log.warning("camera.fault", error=str(error), faults=self.faults)
+
+    async def _restart(self) -> None:
+        await asyncio.sleep(RESTART_BACKOFF_S)
+        try:
+            await self.camera.stop()
+            await self.camera.start()
+        except CameraError as exc:
+            self._fault(exc)
 
     def close(self) -> None:
         self._executor.shutdown(wait=True, cancel_futures=True)

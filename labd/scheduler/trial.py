@@ -18,6 +18,7 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 
+from drivers.ids.source import CameraError
 from drivers.kawasaki.faults import KawasakiError
 from drivers.kawasaki.planning import StreamPlan
 from drivers.kawasaki.pose import Pose
@@ -211,6 +212,7 @@ class TrialRunner:
                                       "attempt": item.attempt})
         fault: Exception | None = None
         result: RunResult | None = None
+        camera_faults = ctx.pump.faults if ctx.pump is not None else 0
         try:
             result = await self._stream(recipe, start_pose, plan, recording)
             fault = result.fault
@@ -229,6 +231,11 @@ class TrialRunner:
             recording.event(motion_end, "aborted", reason=why)
         if ctx.pump is not None:
             ctx.pump.detach(capture)
+            if fault is None and not aborted and ctx.pump.faults > camera_faults:
+                # The motion ran to its end, but the measurement has a hole: fail the trial
+                # (the retry policy may run it again) and let the campaign pause on it.
+                fault = CameraError(f"{ctx.pump.last_fault}; the trial's frames are incomplete")
+                recording.event(time.monotonic_ns(), "fault", reason=str(fault))
 
         status = ("aborted" if self._abort is not None
                   else "failed" if fault is not None else "done")
