@@ -565,3 +565,12 @@ def test_a_successful_mutation_is_what_the_fuzz_check_would_see(server: ServerTh
     before = server.inspector.dump()
     client.call("queue.add", add_params(recipe=recipe("changes-state")))
     assert server.inspector.dump() != before
+
+
+def test_a_call_with_no_daemon_fails_in_time_and_says_so(tmp_path: Path) -> None:
+    # Nothing listens there: the request is not queued for later, the call fails within its
+    # timeout naming the endpoint (a CLI user sees "is labd running there …").
+    endpoint = f"ipc://{tmp_path / 'nobody.sock'}"
+    with Client(endpoint, timeout_s=0.2) as client, pytest.raises(TimeoutError) as failed:
+        client.call("status")
+    assert f"no connection to {endpoint}" in str(failed.value)

@@ -77,23 +77,42 @@ class _Calls:
         return True, reply["result"]
 
 
+def _connect_dealer(socket: zmq.Socket, endpoint: str, timeout_ms: int,
+                    keys: ClientKeys | None) -> None:
+    """Set up a DEALER that queues a request only on a connection that is up (IMMEDIATE): with
+    no daemon, or one that refuses the CURVE handshake, a send waits `timeout_ms` and fails,
+    instead of queueing forever or blocking with no pipe at all."""
+    socket.setsockopt(zmq.LINGER, 0)
+    socket.setsockopt(zmq.IMMEDIATE, 1)
+    socket.setsockopt(zmq.SNDTIMEO, timeout_ms)
+    if keys is not None:
+        keys.secure(socket)
+    socket.connect(endpoint)
+
+
+def _not_connected(method: str, timeout_ms: int, endpoint: str) -> TimeoutError:
+    return TimeoutError(f"could not send {method} within {timeout_ms} ms: no connection to"
+                        f" {endpoint} (is labd running there, and does it accept this key?)")
+
+
 class Client:
     """Blocking client; `timeout_s` bounds each call (TimeoutError after it); `keys` for CURVE."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
                  context: zmq.Context | None = None, keys: ClientKeys | None = None) -> None:
-        self._socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
-        self._socket.setsockopt(zmq.LINGER, 0)
-        if keys is not None:
-            keys.secure(self._socket)
-        self._socket.connect(endpoint)
         self._timeout_ms = round(timeout_s * 1000)
+        self._endpoint = endpoint
+        self._socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
+        _connect_dealer(self._socket, endpoint, self._timeout_ms, keys)
         self._calls = _Calls()
 
     def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
         """Call `method`; returns its result or raises `RemoteError`."""
         request_id, frames = self._calls.request(method, params)
-        self._socket.send_multipart(frames)
+        try:
+            self._socket.send_multipart(frames)
+        except zmq.Again:
+            raise _not_connected(method, self._timeout_ms, self._endpoint) from None
         while True:
             if not self._socket.poll(self._timeout_ms):
                 raise TimeoutError(f"no reply to {method} within {self._timeout_ms} ms")
@@ -121,17 +140,18 @@ class AsyncClient:
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
                  context: zmq.asyncio.Context | None = None,
                  keys: ClientKeys | None = None) -> None:
-        self._socket = (context or zmq.asyncio.Context.instance()).socket(zmq.DEALER)
-        self._socket.setsockopt(zmq.LINGER, 0)
-        if keys is not None:
-            keys.secure(self._socket)
-        self._socket.connect(endpoint)
         self._timeout_ms = round(timeout_s * 1000)
+        self._endpoint = endpoint
+        self._socket = (context or zmq.asyncio.Context.instance()).socket(zmq.DEALER)
+        _connect_dealer(self._socket, endpoint, self._timeout_ms, keys)
         self._calls = _Calls()
 
     async def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
         request_id, frames = self._calls.request(method, params)
-        await self._socket.send_multipart(frames)
+        try:
+            await self._socket.send_multipart(frames)
+        except zmq.Again:
+            raise _not_connected(method, self._timeout_ms, self._endpoint) from None
         while True:
             if not await self._socket.poll(self._timeout_ms):
                 raise TimeoutError(f"no reply to {method} within {self._timeout_ms} ms")
