@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import ruckig
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from plans.profiles import (
@@ -145,6 +145,8 @@ def _ruckig_duration(distance: float, limits: Limits, discrete: bool) -> float:
 @settings(max_examples=40, deadline=None)
 @given(distance=st.floats(0.002, 0.75), v_max=st.floats(0.2, 2.0), a_max=st.floats(0.5, 3.0),
        j_max=st.floats(5.0, 100.0))
+# The optimum is 2.9 s, exactly on the grid; ruckig's discretisation rounds it up to 2.904 s.
+@example(distance=0.5, v_max=0.2, a_max=2.0, j_max=5.0)
 def test_scurve_is_time_optimal_like_ruckig_to_one_sample(distance, v_max, a_max, j_max):
     limits = Limits(v_max=v_max, a_max=a_max, j_max=j_max)
     recipe = scurve(distance, limits=limits)
@@ -152,7 +154,7 @@ def test_scurve_is_time_optimal_like_ruckig_to_one_sample(distance, v_max, a_max
     continuous = _ruckig_duration(distance, limits, discrete=False)
     assert recipe.meta["resolved"]["optimal_duration"] == pytest.approx(continuous, rel=1e-9)
     on_grid = _ruckig_duration(distance, limits, discrete=True)
-    assert on_grid - 1e-9 <= recipe.duration <= on_grid + DT + 1e-9
+    assert abs(recipe.duration - on_grid) <= DT + 1e-9
     assert recipe.duration >= continuous - 1e-12
 
 
