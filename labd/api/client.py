@@ -77,33 +77,36 @@ class _Calls:
         return True, reply["result"]
 
 
-def _connect_dealer(socket: zmq.Socket, endpoint: str, timeout_ms: int,
+def _connect_dealer(socket: zmq.Socket, endpoint: str, connect_ms: int,
                     keys: ClientKeys | None) -> None:
     """Set up a DEALER that queues a request only on a connection that is up (IMMEDIATE): with
-    no daemon, or one that refuses the CURVE handshake, a send waits `timeout_ms` and fails,
-    instead of queueing forever or blocking with no pipe at all."""
+    no daemon, or one that refuses the CURVE handshake, a send waits `connect_ms` for one and
+    fails, instead of queueing forever or blocking with no pipe at all."""
     socket.setsockopt(zmq.LINGER, 0)
     socket.setsockopt(zmq.IMMEDIATE, 1)
-    socket.setsockopt(zmq.SNDTIMEO, timeout_ms)
+    socket.setsockopt(zmq.SNDTIMEO, connect_ms)
     if keys is not None:
         keys.secure(socket)
     socket.connect(endpoint)
 
 
-def _not_connected(method: str, timeout_ms: int, endpoint: str) -> TimeoutError:
-    return TimeoutError(f"could not send {method} within {timeout_ms} ms: no connection to"
+def _not_connected(method: str, connect_ms: int, endpoint: str) -> TimeoutError:
+    return TimeoutError(f"could not send {method} within {connect_ms} ms: no connection to"
                         f" {endpoint} (is labd running there, and does it accept this key?)")
 
 
 class Client:
-    """Blocking client; `timeout_s` bounds each call (TimeoutError after it); `keys` for CURVE."""
+    """Blocking client; `timeout_s` bounds the wait for each reply (TimeoutError after it) and
+    `connect_timeout_s` (default: the same) the wait for a connection; `keys` for CURVE."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
-                 context: zmq.Context | None = None, keys: ClientKeys | None = None) -> None:
+                 connect_timeout_s: float | None = None, context: zmq.Context | None = None,
+                 keys: ClientKeys | None = None) -> None:
         self._timeout_ms = round(timeout_s * 1000)
+        self._connect_ms = round((connect_timeout_s or timeout_s) * 1000)
         self._endpoint = endpoint
         self._socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
-        _connect_dealer(self._socket, endpoint, self._timeout_ms, keys)
+        _connect_dealer(self._socket, endpoint, self._connect_ms, keys)
         self._calls = _Calls()
 
     def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
@@ -112,7 +115,7 @@ class Client:
         try:
             self._socket.send_multipart(frames)
         except zmq.Again:
-            raise _not_connected(method, self._timeout_ms, self._endpoint) from None
+            raise _not_connected(method, self._connect_ms, self._endpoint) from None
         while True:
             if not self._socket.poll(self._timeout_ms):
                 raise TimeoutError(f"no reply to {method} within {self._timeout_ms} ms")
@@ -138,12 +141,14 @@ class AsyncClient:
     """The same on `zmq.asyncio`, for use inside an event loop."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
+                 connect_timeout_s: float | None = None,
                  context: zmq.asyncio.Context | None = None,
                  keys: ClientKeys | None = None) -> None:
         self._timeout_ms = round(timeout_s * 1000)
+        self._connect_ms = round((connect_timeout_s or timeout_s) * 1000)
         self._endpoint = endpoint
         self._socket = (context or zmq.asyncio.Context.instance()).socket(zmq.DEALER)
-        _connect_dealer(self._socket, endpoint, self._timeout_ms, keys)
+        _connect_dealer(self._socket, endpoint, self._connect_ms, keys)
         self._calls = _Calls()
 
     async def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
@@ -151,7 +156,7 @@ class AsyncClient:
         try:
             await self._socket.send_multipart(frames)
         except zmq.Again:
-            raise _not_connected(method, self._timeout_ms, self._endpoint) from None
+            raise _not_connected(method, self._connect_ms, self._endpoint) from None
         while True:
             if not await self._socket.poll(self._timeout_ms):
                 raise TimeoutError(f"no reply to {method} within {self._timeout_ms} ms")

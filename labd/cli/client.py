@@ -35,9 +35,14 @@ def register(commands: argparse._SubParsersAction) -> None:
     watch.set_defaults(handler=watch_command)
 
 
+CONNECT_TIMEOUT_S = 5.0
+"""How long a command waits for the daemon to be there at all (a reply may take longer)."""
+
+
 def _client(args: argparse.Namespace, timeout_s: float = 30.0) -> Client:
     api = load_settings(args.config).api
-    return Client(api.endpoint, timeout_s=timeout_s, keys=load_client_keys(api.curve_client))
+    return Client(api.endpoint, timeout_s=timeout_s, connect_timeout_s=CONNECT_TIMEOUT_S,
+                  keys=load_client_keys(api.curve_client))
 
 
 def submission(path: Path) -> dict[str, Any]:
