@@ -9,12 +9,14 @@ drops.
 
 from __future__ import annotations
 
+import itertools
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,6 +24,30 @@ from labd.api.client import Client
 from labd.cli.demo import REPO_CAMPAIGN, daemon_environment, submission, wait_for_daemon
 
 FINAL = {"done", "failed", "aborted", "interrupted"}
+
+
+class TrialRow(NamedTuple):
+    """One trial's figures (times in s, wall clock)."""
+
+    name: str
+    started: float
+    finished: float
+    reposition_s: float
+    asked_s: float
+    p99_s: float
+    max_s: float
+    missed: int
+    drops: int
+    frames: int
+    recorder_dropped: int
+
+    @property
+    def total_s(self) -> float:
+        return self.finished - self.started
+
+    @property
+    def overhead_s(self) -> float:
+        return self.total_s - self.asked_s
 
 
 def main() -> int:
@@ -46,34 +72,34 @@ def main() -> int:
         process.send_signal(signal.SIGTERM)
         process.wait(60)
 
-    rows, starts, ends = [], [], []
+    rows: list[TrialRow] = []
     for detail in details:
         result, item = detail["results"][-1], detail["item"]
-        total = result["finished_at"] - result["started_at"]
-        reposition = result["details"].get("reposition_s", 0.0)  # a move the campaign needs
-        asked = (reposition + result["details"]["settle"]["waited_s"] + item["duration_s"]
+        extra = result["details"]
+        reposition = extra.get("reposition_s", 0.0)  # a move the campaign needs
+        asked = (reposition + extra["settle"]["waited_s"] + item["duration_s"]
                  + detail["recipe"]["settle_s"])
-        rows.append((item["recipe_name"], total, reposition, asked, total - asked,
-                     result["stream_jitter_p99_s"], result["details"]["stream"]["max_s"],
-                     result["details"]["stream"]["missed_cycles"], result["frame_drops"],
-                     result["details"]["frames"], result["details"]["recorder"]["dropped"]))
-        starts.append(result["started_at"])
-        ends.append(result["finished_at"])
+        rows.append(TrialRow(
+            name=item["recipe_name"], started=result["started_at"],
+            finished=result["finished_at"], reposition_s=reposition, asked_s=asked,
+            p99_s=result["stream_jitter_p99_s"], max_s=extra["stream"]["max_s"],
+            missed=extra["stream"]["missed_cycles"], drops=result["frame_drops"],
+            frames=extra["frames"], recorder_dropped=extra["recorder"]["dropped"]))
 
     print(f"{'trial':<22}{'total s':>9}{'reposition s':>14}{'asked s':>9}{'overhead s':>12}"
           f"{'ratio':>8}{'jitter p99 ms':>15}{'max ms':>8}{'missed':>8}{'drops':>7}{'frames':>8}")
-    for name, total, reposition, asked, over, p99, worst, missed, drops, frames, _ in rows:
-        print(f"{name:<22}{total:>9.3f}{reposition:>14.3f}{asked:>9.3f}{over:>12.3f}"
-              f"{over / asked:>8.3f}"
-              f"{p99 * 1e3:>15.3f}{worst * 1e3:>8.2f}{missed:>8}{drops:>7}{frames:>8}")
-    overheads = np.array([r[4] for r in rows])
-    gaps = np.array(starts[1:]) - np.array(ends[:-1])
+    for r in rows:
+        print(f"{r.name:<22}{r.total_s:>9.3f}{r.reposition_s:>14.3f}{r.asked_s:>9.3f}"
+              f"{r.overhead_s:>12.3f}{r.overhead_s / r.asked_s:>8.3f}{r.p99_s * 1e3:>15.3f}"
+              f"{r.max_s * 1e3:>8.2f}{r.missed:>8}{r.drops:>7}{r.frames:>8}")
+    overheads = np.array([r.overhead_s for r in rows])
+    gaps = np.array([b.started - a.finished for a, b in itertools.pairwise(rows)])
     print(f"scheduler overhead per trial: mean {overheads.mean():.3f} s, max {overheads.max():.3f}"
           f" s (target < 0.5 s); between trials: mean {gaps.mean():.3f} s, max {gaps.max():.3f} s")
-    print(f"stream over the campaign: worst p99 {max(r[5] for r in rows) * 1e3:.3f} ms, "
-          f"missed cycles {sum(r[7] for r in rows)}; frame drops {sum(r[8] for r in rows)} of "
-          f"{sum(r[9] + r[8] for r in rows)} (camera); messages the recorder dropped "
-          f"{sum(r[10] for r in rows)}")
+    print(f"stream over the campaign: worst p99 {max(r.p99_s for r in rows) * 1e3:.3f} ms, "
+          f"missed cycles {sum(r.missed for r in rows)}; frame drops {sum(r.drops for r in rows)}"
+          f" of {sum(r.frames + r.drops for r in rows)} (camera); messages the recorder dropped "
+          f"{sum(r.recorder_dropped for r in rows)}")
     return 0
 
 

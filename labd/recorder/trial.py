@@ -204,8 +204,7 @@ class TrialRecording:
 
     def event(self, t_ns: int, kind: str, **detail: Any) -> bool:
         """Queue a trial event: `kind` one of started, motion_done, settled, aborted, fault,
-        finished;
-        `detail` any JSON values (finite numbers only)."""
+        finished; `detail` any JSON values (finite numbers only)."""
         message = topics.TrialEvent.model_validate({"kind": kind, "detail": detail})
         return self._put_json(topics.TRIAL_EVENT, t_ns, message)
 

@@ -151,7 +151,7 @@ class TrialRunner:
                 pose = await self._reposition(pose, placement, details)
             if self._abort is not None:
                 return self._aborted_before_motion(started_wall, details)
-            # The IK (one controller call per sample) runs while the liquid settles.
+            # The trial's IK runs while the liquid settles.
             planning = asyncio.create_task(ctx.robot.plan(placement.recipe, pose))
             try:
                 settle = await wait_until_settled(
