@@ -9,7 +9,7 @@ the renderer.
    event-loop cost of a call and its wake-up lateness (baseline: the same loop feeding nothing),
    MB/s, lz4's compression ratio, flush latency, queue high water.
 2. As fast as possible, the writer's own path (serialise, compress, write, flush every 100 ms of
-   data) with lz4 and with zstd, the baseline ARCHITECTURE.md rejects: real-time factor each.
+   data) with lz4 and with zstd, the baseline docs/architecture.md rejects: real-time factor each.
 3. Real time, zstd: what that baseline does to the queue when it is used for a whole trial.
 """
 

@@ -1,6 +1,7 @@
 """The recipe: one trial's rest-to-rest motion along the flask axis, on the controller cycle.
 
-A recipe is JSON (`labd.recipe/1`, ARCHITECTURE.md). It is validated when it is built or loaded:
+A recipe is JSON (`labd.recipe/1`, docs/architecture.md "Formats"). It is validated when it is
+built or loaded:
 structure first (finite numbers, equal lengths, at rest at both ends), then the `Limits` (the
 controller cycle, acceleration, jerk, velocity, workspace, duration, and consistency of s, v and a).
 A violation raises a pydantic `ValidationError` whose message names the field, the sample index,

@@ -529,6 +529,7 @@ def _is_mutating_notification(frame: bytes) -> bool:
             and message.get("method") in MUTATING)
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(frames=frames_strategy)

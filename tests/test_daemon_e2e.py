@@ -28,6 +28,8 @@ from labd.recorder.topics import (
 )
 from tests.daemon_helpers import QUICK_POLICY, item_states, quick_recipe, running, wait_for
 
+pytestmark = pytest.mark.slow
+
 ALL_TOPICS = {CAMERA_IMAGE, ROBOT_SETPOINT, ROBOT_FEEDBACK, SLOSH_ETA, MODEL_ETA, TRIAL_EVENT}
 FINAL = {"done", "failed", "aborted", "interrupted"}
 

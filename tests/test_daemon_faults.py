@@ -24,6 +24,8 @@ from labd.daemon import run_daemon
 from labd.station import Station
 from tests.daemon_helpers import QUICK_POLICY, quick_recipe
 
+pytestmark = pytest.mark.slow
+
 
 @contextlib.asynccontextmanager
 async def daemon_in_loop(folder: Path, monkeypatch: pytest.MonkeyPatch

@@ -6,11 +6,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.daemon_helpers import quick_recipe, running
+
+pytestmark = pytest.mark.slow
 
 # Not queue.start or run.resume: they start trials, which change the queue later, on their own.
 METHODS = ["status", "queue.add", "queue.list", "queue.get", "queue.remove", "queue.move",

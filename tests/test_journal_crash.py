@@ -17,7 +17,11 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import pytest
+
 from labd.journal import Journal
+
+pytestmark = pytest.mark.slow
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "recipes" / "examples" / "cycloidal-1200ms.json"
 

@@ -13,6 +13,8 @@ import pytest
 from tests.daemon_helpers import QUICK_POLICY, item_states, quick_recipe, running, wait_for
 from tests.mqtt_broker import Broker, Listener, Received, started_broker
 
+pytestmark = pytest.mark.slow
+
 FINAL = {"done", "failed", "aborted", "interrupted"}
 STATION = "e2e"
 CAMPAIGN_S = 180.0

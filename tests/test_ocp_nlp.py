@@ -17,6 +17,8 @@ from plans.ocp.shooting import MultipleShooting, slosh_objective, solve_slosh_sh
 from plans.ocp.time_optimal import shortest_intervals
 from tests.test_ocp import assert_satisfies_everything
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def slosh_problem() -> OCPProblem:

@@ -261,6 +261,7 @@ def service(tmp_path: Path, service_keys: ServiceKeys) -> Iterator[Service]:
     running.close()
 
 
+@pytest.mark.slow
 def test_the_service_notifies_pings_authenticates_and_stops(service: Service,
                                                             service_keys: ServiceKeys) -> None:
     ready = service.notify.wait_for("READY")
@@ -304,6 +305,7 @@ def test_the_service_notifies_pings_authenticates_and_stops(service: Service,
     assert service.process.wait(60) == 0, service.log_tail()
 
 
+@pytest.mark.slow
 def test_the_service_refuses_all_interfaces_without_curve(tmp_path: Path) -> None:
     service = Service(tmp_path)
     try:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
+import pytest
 
 from drivers.ids.config import CameraConfig, Roi, SyntheticConfig
 from drivers.ids.source import Frame
@@ -21,6 +22,8 @@ from labd.vision.config import SubpixelTuning, VisionConfig
 from labd.vision.extractor import SurfaceExtractor
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.profiles.cams import cycloidal
+
+pytestmark = pytest.mark.slow
 
 TANK = EXAMPLE_TANK
 PIXEL = TANK.length / 960  # the flask spans a 960 px wide ROI

@@ -1,4 +1,5 @@
-"""labd's ZeroMQ API: JSON-RPC 2.0 on a ROUTER socket, events on PUB (ARCHITECTURE.md).
+"""labd's ZeroMQ API: JSON-RPC 2.0 on a ROUTER socket, events on PUB
+(docs/architecture.md "ZeroMQ API").
 
 Wiring, as the daemon does it:
 

@@ -1,5 +1,5 @@
-"""The MCAP recorder: one file per trial, written off the event loop (ARCHITECTURE.md, "MCAP
-layout").
+"""The MCAP recorder: one file per trial, written off the event loop (docs/architecture.md,
+"Trial file (MCAP)").
 
     recorder = Recorder(data_dir)
     recorder.recover()                      # at start-up: `.part` files → `….recovered.mcap`

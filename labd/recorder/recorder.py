@@ -23,7 +23,7 @@ class Recorder:
     `queue_bytes` is each recording's backlog budget (bytes) before it drops messages,
     `flush_interval_s` the longest a written message waits before its chunk goes to the OS,
     `image_frame` the coordinate frame named in every RawImage. `compression` is lz4 by
-    contract (ARCHITECTURE.md); it is a parameter so the benchmark can measure zstd against it.
+    contract (docs/architecture.md); it is a parameter so the benchmark can measure zstd against it.
     """
 
     def __init__(self, data_dir: Path, *, queue_bytes: int = DEFAULT_QUEUE_BYTES,

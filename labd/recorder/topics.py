@@ -8,7 +8,8 @@ rather than `$ref`-erenced, and optional fields are simply not `required` (a mis
 left out of the message instead of written as `null`).
 
 Units: the recipe coordinate s (m), v (m/s), a (m/s²) and η (m) are SI as everywhere in labd;
-the robot pose is the Kawasaki XYZOAT the controller speaks (mm, deg), as ARCHITECTURE.md fixes.
+the robot pose is the Kawasaki XYZOAT the controller speaks (mm, deg), as docs/architecture.md
+fixes.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""One trial, end to end (ARCHITECTURE.md "One trial"): place it, settle, record, stream, tail,
-predict, score, and close the file.
+"""One trial, end to end (docs/architecture.md "One trial, end to end"): place it, settle,
+record, stream, tail, predict, score, and close the file.
 
 The runner raises nothing for what goes wrong on the robot or the camera during a trial: every
 outcome becomes a `TrialOutcome` whose result row goes into the journal, and whose `fault` tells

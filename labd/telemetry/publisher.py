@@ -7,7 +7,7 @@ retries with exponential backoff. Meanwhile trial and η messages wait in a boun
 the oldest go, counted), and only the newest state is kept: the retained state is always the
 current one, never a stale one replayed.
 
-Topics (ARCHITECTURE.md "MQTT telemetry"):
+Topics (docs/architecture.md "MQTT telemetry"):
 - `labd/<station>/state`, retained, QoS 1. Each connection first (re)publishes the newest state
   with `"online": true`; the last will, published by the broker when the connection is lost
   without a goodbye, replaces it with `"online": false, "state": "offline"`. `close()` does the

@@ -121,7 +121,7 @@ class SurfaceFit:
     """One frame's free surface.
 
     `slope` is dz/ds, `theta_rad` = atan(slope), `eta_m` = slope·L/2 (m) at s = +L/2 with the
-    sign of ARCHITECTURE.md. `image_slope` (rows per column) and `intercept_px` (row at ROI
+    sign of docs/architecture.md. `image_slope` (rows per column) and `intercept_px` (row at ROI
     column 0) give the fitted line in ROI pixels; `level_m`, when the pixel size is known, is
     the surface height at the ROI's centre column above the ROI's bottom edge (m).
     `residual_px` is the inliers' rms distance from the line, `eta_stderr_m` the standard error

@@ -45,7 +45,7 @@ class Fluid(BaseModel):
 
 
 EXAMPLE_TANK = Tank(length=0.060, width=0.100, fill_height=0.0166)
-"""The example flask of ARCHITECTURE.md: f₁ = 3.02 Hz, ζ = 0.0317 with water."""
+"""The example flask of docs/architecture.md: f₁ = 3.02 Hz, ζ = 0.0317 with water."""
 
 
 class MSDModel(BaseModel):
