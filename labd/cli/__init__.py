@@ -9,9 +9,20 @@ from collections.abc import Sequence
 from pydantic import ValidationError
 
 from labd import __version__
-from labd.cli import calibrate, client, demo, emulator, keys, model, plan, service, vision
+from labd.cli import (
+    calibrate,
+    client,
+    dataset,
+    demo,
+    emulator,
+    keys,
+    model,
+    plan,
+    service,
+    vision,
+)
 
-COMMAND_GROUPS = (service, demo, client, keys, model, plan, vision, calibrate, emulator)
+COMMAND_GROUPS = (service, demo, client, keys, model, plan, vision, calibrate, emulator, dataset)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # recorded by commands that write provenance (dataset files)
     try:
         return int(args.handler(args) or 0)
     except ValidationError as exc:

@@ -1,0 +1,138 @@
+"""`labd dataset …`: training datasets (HDF5, `labd.dataset/1`) from the twin or from MCAP files.
+
+    labd dataset synth --count 9822 --mix seed -o data.h5     # the twin's liquid truth
+    labd dataset synth --campaign night/campaign.toml -o data.h5 --noise
+    labd dataset info data.h5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from drivers.twin.liquid import LiquidTruth
+from labd.config import load_settings
+from labd.datasets.format import DEFAULT_LENGTH_S
+from labd.datasets.generate import generate_recipes
+from labd.datasets.info import describe, render
+from labd.datasets.splits import VALIDATION_FRACTION
+from labd.datasets.synth import VisionNoise, synthesise
+from labd.datasets.writer import DatasetWriter
+from plans.acquisition import KINDS, SEED_MIX, Mix
+from plans.campaign import load_campaign
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    group = commands.add_parser("dataset", help="training datasets (HDF5) from the twin or MCAP")
+    sub = group.add_subparsers(dest="dataset_command", required=True, metavar="ACTION")
+    configure_synth(sub.add_parser("synth", help="a dataset from the twin's liquid truth"))
+    configure_info(sub.add_parser("info", help="counts, splits, η statistics and Table 1"))
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command as typed, for the file's `command` attribute."""
+    argv = getattr(args, "argv", None)
+    return shlex.join(["labd", *(sys.argv[1:] if argv is None else argv)])
+
+
+def add_mix_options(parser: argparse.ArgumentParser) -> None:
+    """--mix, --count, --seed and --share: an acquisition campaign drawn by `plans.acquisition`."""
+    parser.add_argument("--mix", choices=["seed"], help="draw the seed's mix of profiles (§2.3)")
+    parser.add_argument("--count", type=int, default=9822, help="trials (default 9822)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--share", action="append", default=[], metavar="KIND=SHARE",
+                        help=f"change one kind's share of the mix (kinds: {', '.join(KINDS)})")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes making the optimised recipes (default 1)")
+
+
+def mix_from_args(args: argparse.Namespace) -> Mix:
+    shares = SEED_MIX.shares()
+    for text in args.share:
+        kind, _, value = text.partition("=")
+        if kind not in shares:
+            raise ValueError(f"--share {text!r}: unknown kind {kind!r}; kinds are "
+                             f"{', '.join(KINDS)}")
+        try:
+            shares[kind] = float(value)
+        except ValueError:
+            raise ValueError(f"--share {text!r}: SHARE must be a number") from None
+    return Mix.model_validate(shares)
+
+
+def _progress(label: str) -> Callable[[int, int], None]:
+    started = time.monotonic()
+
+    def report(done: int, total: int) -> None:
+        if done == total or done % max(1, total // 20) == 0:
+            print(f"  {label}: {done}/{total} ({time.monotonic() - started:.0f} s)",
+                  file=sys.stderr, flush=True)
+    return report
+
+
+# ---- labd dataset synth -------------------------------------------------------------------
+
+def configure_synth(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--campaign", type=Path, help="campaign TOML whose recipes to simulate")
+    add_mix_options(parser)
+    parser.add_argument("--length", type=float, default=DEFAULT_LENGTH_S,
+                        help="row length (s): trials are truncated or padded to it (default 6)")
+    parser.add_argument("--noise", action="store_true",
+                        help="η as the vision would measure it (frames, noise, drops)")
+    parser.add_argument("--noise-sigma", type=float, default=VisionNoise().sigma_m,
+                        help="vision noise per frame (m, default 6e-5)")
+    parser.add_argument("--drop-rate", type=float, default=0.0,
+                        help="share of camera frames lost, with --noise (default 0)")
+    parser.add_argument("--validation-fraction", type=float, default=VALIDATION_FRACTION,
+                        help="share of optimised trials kept for validation (default 0.26)")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="dataset file (.h5)")
+    parser.add_argument("--force", action="store_true", help="replace an existing output file")
+    parser.set_defaults(handler=synth_command)
+
+
+def synth_command(args: argparse.Namespace) -> int:
+    settings = load_settings(args.config)
+    model = settings.msd_model()
+    if (args.campaign is None) == (args.mix is None):
+        raise ValueError("give either --campaign TOML or --mix seed")
+    noise = (VisionNoise(sigma_m=args.noise_sigma, drop_rate=args.drop_rate) if args.noise
+             else None)
+    started = time.monotonic()
+    # Open the output first: an existing file is refused before any work is done.
+    with DatasetWriter(args.output, model=model, dt=settings.limits.dt, length_s=args.length,
+                       source="synth", command=command_line(args), force=args.force,
+                       validation_fraction=args.validation_fraction) as writer:
+        if args.campaign is not None:
+            campaign = load_campaign(args.campaign, limits=settings.limits)
+            recipes, name = campaign.trials(), campaign.name
+        else:
+            recipes = generate_recipes(args.count, args.seed, model, mix=mix_from_args(args),
+                                       limits=settings.limits, record_s=args.length,
+                                       workers=args.workers, progress=_progress("recipes"))
+            name = f"acq-seed-{args.seed}"
+        planned = time.monotonic()
+        synthesise(recipes, LiquidTruth(model, settings.twin), writer, campaign=name,
+                   noise=noise, seed=args.seed, progress=_progress("twin"))
+    done = time.monotonic()
+    print(f"wrote {args.output}: {len(recipes)} trials × {args.length:g} s "
+          f"(recipes {planned - started:.1f} s, twin and file {done - planned:.1f} s)")
+    return 0
+
+
+# ---- labd dataset info --------------------------------------------------------------------
+
+def configure_info(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", type=Path, help="dataset file (.h5)")
+    parser.add_argument("--json", action="store_true", help="print as JSON")
+    parser.set_defaults(handler=info_command)
+
+
+def info_command(args: argparse.Namespace) -> int:
+    info = describe(args.file)
+    print(json.dumps(info, indent=2) if args.json else render(info))
+    return 0
