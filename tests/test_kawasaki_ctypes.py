@@ -15,7 +15,7 @@ import pytest
 
 from drivers.kawasaki.faults import KrnxError
 from drivers.kawasaki.krnx import CompDataRejectedError, RtcInfo
-from drivers.kawasaki.krnx_codes import KRNX_MAXAXES, KrnxCode
+from drivers.kawasaki.krnx_codes import DRIVER_CYCLIC_KIND, KRNX_MAXAXES, CyclicKind, KrnxCode
 from drivers.kawasaki.krnx_ctypes import CtypesKrnx, TKrnxCurMotionDataEx, TKrnxPanelInfo
 
 SOURCE = Path(__file__).parent / "krnx_fake" / "krnx_fake.c"
@@ -99,6 +99,32 @@ def test_motion_data_fields_land_in_the_right_places(krnx: CtypesKrnx) -> None:
     assert md.xyzoat_ref == pytest.approx([200 + i for i in range(6)])
 
 
+def test_open_selects_the_tool_pose_in_the_cyclic_data(krnx: CtypesKrnx) -> None:
+    assert krnx.get_rt_cyclic_data_kind() == (DRIVER_CYCLIC_KIND, DRIVER_CYCLIC_KIND)
+    krnx.set_rt_cyclic_data_kind(CyclicKind.LEGACY)  # the library's default: no pose
+    assert krnx.get_cur_motion_data_ex(0).xyzoat == (0.0,) * 6
+    assert krnx.get_cur_motion_data_ex(0).ang[0] == pytest.approx(0.1)
+
+
+def test_a_controller_that_will_not_send_the_pose_fails_the_open(library: Path) -> None:
+    raw = ctypes.CDLL(str(library))
+    raw.fake_refuse_kind(CyclicKind.XYZOAT)
+    try:
+        with pytest.raises(KrnxError, match=r"KRNX_E_RT_NOTSUPPORTED.*0x0017.*XYZOAT"):
+            CtypesKrnx(library, "192.168.0.2").open()
+    finally:
+        raw.fake_refuse_kind(0)
+
+
+def test_the_library_version_is_read(krnx: CtypesKrnx) -> None:
+    assert krnx.version == "KRNX fake 0.0.1"
+
+
+def test_a_singularity_warning_is_a_result_not_an_error(krnx: CtypesKrnx) -> None:
+    joints = krnx.xyzoat_to_joint(0, [999, 0, 0, 0, 0, 0], [0] * 6)
+    assert joints[0] == pytest.approx(0.999)
+
+
 def test_state_getters(krnx: CtypesKrnx, library: Path) -> None:
     raw = ctypes.CDLL(str(library))
     assert krnx.get_rtc_switch(0) is False
@@ -133,7 +159,7 @@ def test_as_error_codes_are_reported(krnx: CtypesKrnx) -> None:
 
 def test_bad_arguments_never_reach_the_library(library: Path) -> None:
     with pytest.raises(ValueError, match="cont_no"):
-        CtypesKrnx(library, "host", cont_no=9)
+        CtypesKrnx(library, "host", cont_no=16)  # KRNX_MAX_CONTROLLER
     k = CtypesKrnx(library, "host")
     with pytest.raises(ValueError, match="xyzoat needs 6"):
         k.xyzoat_to_joint(0, [1, 2, 3], [0] * 6)

@@ -21,9 +21,9 @@ from drivers.kawasaki.faults import (
     RtcSwitchOffError,
     StepLimitError,
 )
-from drivers.kawasaki.kinematics import HOME_JOINTS
+from drivers.kawasaki.kinematics import HOME_JOINTS, Arm
 from drivers.kawasaki.krnx import KrnxApi, PathIkError, RtcInfo
-from drivers.kawasaki.krnx_codes import KrnxCode
+from drivers.kawasaki.krnx_codes import DRIVER_CYCLIC_KIND, CyclicKind, KrnxCode
 from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.planning import plan_stream
 from drivers.kawasaki.pose import Pose
@@ -237,18 +237,70 @@ def test_sequence_numbers_wrap_at_16_bits(krnx: EmulatorKrnx, emulator: Emulator
     assert [r.seq for r in emulator.received_samples()] == expected
 
 
-def test_buffer_pacing_keeps_a_deeper_fifo_filled(krnx: EmulatorKrnx,
-                                                  emulator: Emulator) -> None:
+@pytest.mark.parametrize("depth", [1, 4])
+def test_exactly_one_sample_per_cycle_whatever_the_depth(krnx: EmulatorKrnx,
+                                                         emulator: Emulator, depth: int) -> None:
+    """The controller takes one sample per cycle; the streamer sends one per cycle, so the FIFO
+    fills to the depth by the controller waiting, never by a burst."""
+    base = start_rtc(krnx)
+    krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=depth, interpolation=1))
+    n = 250  # 1 s
+    comps = np.zeros((n, 6))
+    comps[:, 0] = np.arange(n) * 1e-4
+    feedback: list[Feedback] = []
+    result = Streamer(krnx, joint_plan(base, comps), depth=depth,
+                      on_feedback=feedback.append).run()
+    assert result.status is StreamStatus.COMPLETED and result.samples_sent == n
+    sending = [fb for fb in feedback if fb.index is not None]
+    assert [fb.index for fb in sending] == list(range(n))  # one per cycle, in order, none twice
+    assert [fb.sent for fb in sending] == list(range(1, n + 1))
+    assert [r.seq for r in emulator.received_samples()] == list(range(n))
+    assert emulator.model.error_code == 0  # no FIFO overflow
+    assert result.max_buffer_length <= depth + 1
+    assert result.max_buffer_length >= depth - 1  # the FIFO did run `depth` ahead
+    assert emulator.model.last_seq == n - 1  # drained: the last sample was applied
+
+
+def test_a_zero_buffer_length_is_unknown_not_empty(krnx: EmulatorKrnx, emulator: Emulator,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """A controller that does not report the length (0, as the ROS driver expects) still gets one
+    sample per cycle, and the stream still drains for `depth` cycles before completing."""
     base = start_rtc(krnx)
     krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=4, interpolation=1))
-    comps = np.zeros((60, 6))
-    comps[:, 0] = np.arange(60) * 1e-4
-    lengths: list[int] = []
-    result = Streamer(krnx, joint_plan(base, comps), depth=4,
-                      on_feedback=lambda fb: lengths.append(fb.buffer_length)).run()
-    assert result.status is StreamStatus.COMPLETED and result.samples_sent == 60
-    assert max(lengths) <= 4 + 2  # depth plus at most one burst in flight
-    assert max(lengths) >= 2  # the FIFO was really kept ahead, not fed one by one
+    monkeypatch.setattr(krnx, "get_rtc_buffer_length", lambda robot: 0)
+    comps = np.zeros((50, 6))
+    feedback: list[Feedback] = []
+    result = Streamer(krnx, joint_plan(base, comps), depth=4, on_feedback=feedback.append).run()
+    assert result.status is StreamStatus.COMPLETED and result.samples_sent == 50
+    assert [fb.index for fb in feedback if fb.index is not None] == list(range(50))
+    assert sum(fb.index is None for fb in feedback) == 4  # drained for `depth` cycles
+
+
+def test_feedback_names_the_sample_and_its_target_pose(krnx: EmulatorKrnx) -> None:
+    base = start_rtc(krnx)
+    comps = np.zeros((20, 6))
+    comps[:, 1] = np.arange(20) * 2e-4
+    plan = joint_plan(base, comps)
+    feedback: list[Feedback] = []
+    Streamer(krnx, plan, first_seq=65535, on_feedback=feedback.append).run()
+    sent = [fb for fb in feedback if fb.index is not None]
+    assert [fb.seq for fb in sent[:3]] == [65535, 0, 1]
+    for fb in sent:
+        assert fb.target is not None and fb.index is not None
+        assert np.allclose(fb.target.position, plan.positions[fb.index])
+
+
+def test_the_tool_pose_is_in_the_cyclic_data_only_when_selected(krnx: EmulatorKrnx) -> None:
+    """As libkrnx: TKrnxCurMotionDataEx.xyzoat is filled only for KRNX_CYC_KIND_XYZOAT, which
+    open() selects; the library's default (LEGACY) leaves it at zero."""
+    assert krnx.get_rt_cyclic_data_kind() == (DRIVER_CYCLIC_KIND, DRIVER_CYCLIC_KIND)
+    selected = krnx.get_cur_motion_data_ex(0)
+    assert Pose.from_krnx(selected.xyzoat).distance_to(Arm().forward(selected.ang)) < 1e-6
+    krnx.set_rt_cyclic_data_kind(CyclicKind.LEGACY)
+    legacy = krnx.get_cur_motion_data_ex(0)
+    assert legacy.xyzoat == (0.0,) * 6 and legacy.ang == pytest.approx(selected.ang)
+    with pytest.raises(KrnxError, match="KRNX_E_BADARGS"):
+        krnx.set_rt_cyclic_data_kind(0x4000)
 
 
 async def test_consecutive_trials_chain_end_to_start(robot: Robot, emulator: Emulator) -> None:

@@ -3,6 +3,10 @@
 Two implementations: `CtypesKrnx` (the vendor's libkrnx, in the lab) and `EmulatorKrnx` (a client
 of the controller emulator). The streamer and the `Robot` cannot tell them apart.
 
+`open()` also selects the cyclic data the driver reads (`DRIVER_CYCLIC_KIND`, which adds the tool
+pose to the library's default) and checks that the controller took it: libkrnx leaves
+`TKrnxCurMotionDataEx.xyzoat` at zero otherwise.
+
 Units are KRNX's own, as in krnx.h: joint angles in rad (mm for linear axes), XYZOAT in mm for
 x, y, z and rad for O, A, T. Every method raises `KrnxError` on a negative return code, except
 that `prime_rtc_comp_data` raises `CompDataRejectedError` carrying the per-joint status words.
@@ -17,7 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from drivers.kawasaki.faults import KrnxError
-from drivers.kawasaki.krnx_codes import KrnxCode
+from drivers.kawasaki.krnx_codes import DRIVER_CYCLIC_KIND, CyclicKind, KrnxCode, is_warning
 
 
 class CompDataRejectedError(KrnxError):
@@ -89,6 +93,26 @@ class KrnxApi(ABC):
     @abstractmethod
     def close(self) -> None:
         """krnx_Close."""
+
+    @abstractmethod
+    def set_rt_cyclic_data_kind(self, kind: int) -> None:
+        """krnx_SetRtCyclicDataKind: which data the controller puts in each cyclic packet."""
+
+    @abstractmethod
+    def get_rt_cyclic_data_kind(self) -> tuple[int, int]:
+        """krnx_GetRtCyclicDataKind: (the kind KRNX asked for, the kind the controller sends)."""
+
+    def select_cyclic_kind(self, kind: int = DRIVER_CYCLIC_KIND) -> None:
+        """Select `kind` and check that the controller sends it (KrnxError otherwise).
+
+        Called by `open()`: without CyclicKind.XYZOAT the tool pose reads as zeros."""
+        self.set_rt_cyclic_data_kind(kind)
+        requested, sent = self.get_rt_cyclic_data_kind()
+        if requested & kind != kind or sent & kind != kind:
+            missing = CyclicKind(kind & ~(requested & sent))
+            raise KrnxError("krnx_SetRtCyclicDataKind", KrnxCode.E_RT_NOTSUPPORTED,
+                            f"asked for cyclic kind 0x{kind:04X}, the controller sends"
+                            f" 0x{sent:04X} (KRNX 0x{requested:04X}); missing {missing!r}")
 
     @abstractmethod
     def set_rtc_info(self, info: RtcInfo) -> None:
@@ -179,10 +203,13 @@ class KrnxApi(ABC):
 
 
 def check_return(function: str, code: int, as_err_code: int = 0, detail: str = "") -> int:
-    """Raise KrnxError for a negative KRNX return code (or an AS error); return the code."""
+    """Raise KrnxError for a negative KRNX return code (or an AS error); return the code.
+
+    A warning code (KRNX_WARN_SING: near a singularity) is returned, not raised: the call did
+    its work."""
     if as_err_code:
         detail = f"AS error {as_err_code}" + (f": {detail}" if detail else "")
-    if code < 0:
+    if code < 0 and not is_warning(code):
         raise KrnxError(function, code, detail)
     if as_err_code:
         raise KrnxError(function, KrnxCode.E_ASERROR, detail)

@@ -64,6 +64,11 @@ _FLOAT_P = POINTER(c_float)
 SIGNATURES: dict[str, list[type]] = {
     "krnx_Open": [c_int, c_char_p],
     "krnx_Close": [c_int],
+    "krnx_GetKrnxVersion": [c_char_p, c_int],
+    "krnx_SetRtCyclicDataKind": [c_int, c_ushort],
+    "krnx_GetRtCyclicDataKind": [c_int, POINTER(c_ushort), POINTER(c_ushort)],
+    "krnx_GetRobotName": [c_int, c_int, c_char_p],
+    "krnx_ExecMon": [c_int, c_char_p, c_char_p, c_int, _INT_P],
     "krnx_SetRtcInfo": [c_int, POINTER(TKrnxRtcInfo)],
     "krnx_SetRtcCompMask": [c_int, c_int, c_int],
     "krnx_OldCompClear": [c_int, c_int],
@@ -100,6 +105,13 @@ def load_library(path: str | Path) -> ctypes.CDLL:
     return library
 
 
+def library_version(library: ctypes.CDLL) -> str:
+    """krnx_GetKrnxVersion: e.g. 'KRNX Linux-x86_64 DEV 2.7.2 2023/04/26 12:31'."""
+    text = ctypes.create_string_buffer(256)
+    check_return("krnx_GetKrnxVersion", int(library.krnx_GetKrnxVersion(text, len(text))))
+    return text.value.decode("ascii", "replace")
+
+
 def _axes(values: Sequence[float], what: str) -> ctypes.Array[c_float]:
     if not 1 <= len(values) <= KRNX_MAXAXES:
         raise ValueError(f"{what} needs 1…{KRNX_MAXAXES} values, got {len(values)}")
@@ -132,7 +144,25 @@ class CtypesKrnx(KrnxApi):
         code = self._call("krnx_Open", self.cont_no, self.hostname.encode("ascii"))
         if code != self.cont_no:
             raise KrnxError("krnx_Open", code if code < 0 else KrnxCode.E_UNEXPECTED,
-                            f"controller {self.hostname} (cont_no {self.cont_no})")
+                            f"cannot connect to the controller at {self.hostname}"
+                            f" (cont_no {self.cont_no}): is it on, reachable and not already"
+                            " connected to another KRNX client?")
+        self.select_cyclic_kind()
+
+    @property
+    def version(self) -> str:
+        return library_version(self.lib)
+
+    def set_rt_cyclic_data_kind(self, kind: int) -> None:
+        check_return("krnx_SetRtCyclicDataKind",
+                     self._call("krnx_SetRtCyclicDataKind", self.cont_no, kind & 0xFFFF))
+
+    def get_rt_cyclic_data_kind(self) -> tuple[int, int]:
+        requested, sent = c_ushort(0), c_ushort(0)
+        check_return("krnx_GetRtCyclicDataKind", self._call(
+            "krnx_GetRtCyclicDataKind", self.cont_no, ctypes.byref(requested),
+            ctypes.byref(sent)))
+        return requested.value, sent.value
 
     def close(self) -> None:
         check_return("krnx_Close", self._call("krnx_Close", self.cont_no))

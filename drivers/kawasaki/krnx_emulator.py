@@ -7,9 +7,8 @@ reads happen inside the calls (no background thread): every call first drains wh
 A closed connection is reported at the next call as KRNX_E_RT_NOTCONNECT; cyclic data older than
 `stale_after` seconds (a stalled controller, a silent link) as KRNX_E_RT_TIMEOUT.
 
-`get_rtc_buffer_length` counts the samples sent and not yet applied (the cyclic data carries the
-seq of the last sample applied), so samples still in transit count as queued and a late state
-frame never makes the streamer overfill the FIFO.
+`get_rtc_buffer_length` returns the FIFO length copied from the last cyclic packet, as libkrnx
+does: samples still in transit are not counted, so the value is a hint, not a count.
 """
 
 from __future__ import annotations
@@ -20,7 +19,6 @@ import select
 import socket
 import threading
 import time
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -77,7 +75,6 @@ class EmulatorKrnx(KrnxApi):
         self._comp_limit = [math.inf] * ARM_AXES
         self._primed: tuple[float, ...] | None = None
         self._last_sent = (0.0,) * ARM_AXES
-        self._unapplied: deque[int] = deque(maxlen=1024)  # seqs sent, not yet applied
 
     # --- connection --------------------------------------------------------------------
 
@@ -95,6 +92,7 @@ class EmulatorKrnx(KrnxApi):
             self._sock, self._reader, self._state = sock, FrameReader(), None
             self._request("hello", {})
             self._comp_limit = list(self._request("get_rtc_comp_limit", {"robot": 0}))
+            self.select_cyclic_kind()
             self._wait_for_state()
 
     def close(self) -> None:
@@ -112,6 +110,17 @@ class EmulatorKrnx(KrnxApi):
 
     # --- cold calls ----------------------------------------------------------------------
 
+    def set_rt_cyclic_data_kind(self, kind: int) -> None:
+        with self._lock:
+            self._request("set_rt_cyclic_data_kind", {"kind": kind})
+            # the packets already in flight carry the old kind: wait for one with the new one
+            self._state = None
+            self._wait_for_state()
+
+    def get_rt_cyclic_data_kind(self) -> tuple[int, int]:
+        requested, sent = self._request("get_rt_cyclic_data_kind", {})
+        return int(requested), int(sent)
+
     def set_rtc_info(self, info: RtcInfo) -> None:
         self._request("set_rtc_info", {"cyc": info.cycle_ms, "buf": info.buffer,
                                        "interpolation": info.interpolation})
@@ -124,7 +133,6 @@ class EmulatorKrnx(KrnxApi):
             self._request("old_comp_clear", {"robot": robot})
             self._last_sent = (0.0,) * ARM_AXES
             self._primed = None
-            self._unapplied.clear()
 
     def xyzoat_to_joint(self, robot: int, xyzoat: Sequence[float],
                         old_joint: Sequence[float]) -> tuple[float, ...]:
@@ -204,15 +212,9 @@ class EmulatorKrnx(KrnxApi):
                 self._lost()
                 raise KrnxError("krnx_SendRtcCompData", KrnxCode.E_RT_SEND, str(exc)) from None
             self._last_sent, self._primed = self._primed, None
-            self._unapplied.append(seq & 0xFFFF)
 
     def get_rtc_buffer_length(self, robot: int) -> int:
-        with self._lock:
-            state = self._fresh_state("krnx_GetRtcBufferLength", robot)
-            if state.last_seq in self._unapplied:
-                while self._unapplied.popleft() != state.last_seq:
-                    pass
-            return max(state.buffer_length, len(self._unapplied))
+        return self._fresh_state("krnx_GetRtcBufferLength", robot).buffer_length
 
     def get_rtc_switch(self, robot: int) -> bool:
         return self._fresh_state("krnx_GetRtcSwitch", robot).rtc_switch

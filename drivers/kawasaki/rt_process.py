@@ -178,6 +178,12 @@ class ProcessKrnx(KrnxApi):
 
     # --- forwarded calls -----------------------------------------------------------------
 
+    def set_rt_cyclic_data_kind(self, kind: int) -> None:
+        self._call("set_rt_cyclic_data_kind", kind)
+
+    def get_rt_cyclic_data_kind(self) -> tuple[int, int]:
+        return tuple(self._call("get_rt_cyclic_data_kind"))  # type: ignore[return-value]
+
     def set_rtc_info(self, info: RtcInfo) -> None:
         self._call("set_rtc_info", info)
 

@@ -1,20 +1,28 @@
-"""The RT streamer: one compensation sample per controller cycle, to absolute deadlines.
+"""The RT streamer: exactly one compensation sample per controller cycle, to absolute deadlines.
 
 It runs in its own thread (`start()`), or in the caller's (`run()`), so neither the event loop nor
 the camera can delay it. Each cycle:
 
  1. sleep until shortly before the deadline, then spin to it (time.monotonic_ns);
- 2. read the RTC switch, the error code, the FIFO length and the motion data; a dropped switch,
+ 2. read the error code, the RTC switch, the FIFO length and the motion data; a dropped switch,
     an error code or a failed call (link loss) ends the stream in this cycle;
- 3. send max(0, depth − FIFO length) samples (at most `max_burst`), which keeps the controller's
-    FIFO at the configured depth whatever the drift between the two clocks;
- 4. before each sample is primed, check its joint and Cartesian step against the per-cycle
+ 3. send the next sample, one and only one, as Kawasaki's ROS driver does: the controller takes
+    one per cycle, so sending more could double the rate or overflow its FIFO;
+ 4. before the sample is primed, check its joint and Cartesian step against the per-cycle
     limits: a violation ends the stream and that sample is never sent;
- 5. record every send time (for the recorder) and hand a feedback sample to `on_feedback`.
+ 5. record the send time, and hand `on_feedback` what was sent (index, seq, target pose) with
+    what the controller reported.
+
+`krnx_GetRtcBufferLength` is not a count: libkrnx copies it from the last cyclic packet, and a
+controller that does not report it returns 0. So 0 means "unknown", and a known length only
+nudges the next deadline by a fraction of a cycle (later when the FIFO holds more than the
+configured depth, earlier when it runs low), which absorbs the drift between the two clocks. A
+late cycle skips the slots it missed (counted as misses) and never makes up for them by bursting.
 
 Sequence numbers are 16-bit and wrap (65535 → 0). After the last sample the streamer waits for the
-FIFO to drain, then reports `completed`. On any fault it stops sending at once: the controller
-holds the last compensation it received, and the caller holds the program.
+FIFO to drain (at least `depth` cycles, and until a known length reads 0), then reports
+`completed`. On any fault it stops sending at once: the controller holds the last compensation it
+received, and the caller holds the program.
 """
 
 from __future__ import annotations
@@ -48,6 +56,7 @@ from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.timing import TimingStats
 
 SEQ_MASK = 0xFFFF
+NUDGE_FRACTION = 8  # a known FIFO length off target moves the next deadline by period / 8
 
 
 class _StopFlag(Protocol):
@@ -74,16 +83,21 @@ class StepLimits:
 
 @dataclass(frozen=True, slots=True)
 class Feedback:
-    """One cycle as the streamer saw it."""
+    """One cycle as the streamer saw it: what it sent in this cycle and what the controller said.
+
+    `index`, `seq` and `target` describe the one sample sent in this cycle (None when none was:
+    while the FIFO drains after the last one)."""
 
     t_ns: int  # monotonic time the cycle started
     sent: int  # samples sent so far (index of the next one)
     seq: int  # seq of the last sample sent (-1 before the first)
-    buffer_length: int
+    buffer_length: int  # as the controller last reported it; 0 = unknown
     rtc_switch: bool
     error_code: int
     actual_pose: Pose
     actual_joints: tuple[float, ...]
+    index: int | None = None  # plan index of the sample sent in this cycle
+    target: Pose | None = None  # its planned tool pose
 
 
 class StreamStatus(StrEnum):
@@ -99,6 +113,7 @@ class StreamResult:
     send_times_ns: NDArray[np.int64]  # monotonic time of each krnx_SendRtcCompData
     seqs: NDArray[np.int64]  # seq of each sent sample
     timing: TimingStats
+    max_buffer_length: int = 0  # largest FIFO length the controller reported (0 = never known)
 
     @property
     def reason(self) -> str | None:
@@ -112,23 +127,24 @@ class _Record:
     send_times: list[int] = field(default_factory=list)
     seqs: list[int] = field(default_factory=list)
     missed: int = 0
+    max_length: int = 0
 
 
 class Streamer:
     def __init__(self, krnx: KrnxApi, plan: StreamPlan, *, depth: int = 1,
                  step_limits: StepLimits = StepLimits(), robot: int = 0, first_seq: int = 0,
-                 max_burst: int = 2, drain_cycles: int = 250, spin: float = 0.0003,
+                 drain_cycles: int = 250, spin: float = 0.0003,
                  switch_interval: float | None = 0.0002, realtime_priority: int | None = 50,
                  on_feedback: Callable[[Feedback], None] | None = None,
                  stop_event: _StopFlag | None = None) -> None:
         if not 1 <= depth <= 100:
             raise ValueError(f"depth = {depth} must be in 1…100")
-        if not 1 <= max_burst <= 10:
-            raise ValueError(f"max_burst = {max_burst} must be in 1…10")
         if not 0 <= first_seq <= SEQ_MASK:
             raise ValueError(f"first_seq = {first_seq} must be a 16-bit number")
         self.krnx, self.plan, self.depth, self.limits = krnx, plan, depth, step_limits
-        self.robot, self.max_burst, self.drain_cycles = robot, max_burst, drain_cycles
+        if drain_cycles < depth:
+            raise ValueError(f"drain_cycles = {drain_cycles} must be at least depth = {depth}")
+        self.robot, self.drain_cycles = robot, drain_cycles
         self.period_ns = round(plan.dt * 1e9)
         self.spin_ns = round(spin * 1e9)
         self.switch_interval = switch_interval
@@ -195,7 +211,8 @@ class Streamer:
             send_times_ns=np.array(r.send_times, dtype=np.int64),
             seqs=np.array(r.seqs, dtype=np.int64),
             timing=TimingStats.from_cycles(np.array(r.starts), np.array(r.deadlines),
-                                           self.plan.dt, r.missed))
+                                           self.plan.dt, r.missed),
+            max_buffer_length=r.max_length)
 
     def _enter_realtime(self) -> tuple[int, os.sched_param] | None:
         """SCHED_FIFO for this thread (Linux, CAP_SYS_NICE): the kernel then runs it the moment
@@ -230,27 +247,40 @@ class Streamer:
             if self._stop.is_set():
                 raise StreamStoppedError(f"stream stopped on request after {next_index} samples")
             length, motion = self._poll_controller(next_index)
+            r.max_length = max(r.max_length, length)
+            sent_now: int | None = None
             if next_index < n_samples:
-                burst = min(max(self.depth - length, 0), self.max_burst, n_samples - next_index)
-                for _ in range(burst):
-                    self._send(next_index)
-                    next_index += 1
+                self._send(next_index)
+                sent_now, next_index = next_index, next_index + 1
             else:
                 idle_cycles += 1
-                if length == 0:
-                    self._feedback(start, next_index, length, motion)
+                if idle_cycles >= self.depth and length == 0:
+                    self._feedback(start, next_index, length, motion, None)
                     return
                 if idle_cycles > self.drain_cycles:
                     raise ControllerFaultError(0, f"the controller kept {length} samples in its"
                                                   f" FIFO for {idle_cycles} cycles after the last"
                                                   " one was sent (stalled?)")
-            self._feedback(start, next_index, length, motion)
-            deadline += self.period_ns
+            self._feedback(start, next_index, length, motion, sent_now)
+            deadline += self.period_ns + self._nudge(length)
             behind = time.monotonic_ns() - deadline
             if behind > self.period_ns:  # whole slots passed: skip them, do not burst
                 skipped = behind // self.period_ns
                 r.missed += skipped
                 deadline += skipped * self.period_ns
+
+    def _nudge(self, length: int) -> int:
+        """ns to move the next deadline by: later when the FIFO is fuller than the depth, earlier
+        when it runs low; nothing when the length is unknown (0) or on target. The length is read
+        after the controller's tick and before this cycle's sample lands, so on target it reads
+        depth − 1 or depth."""
+        if length == 0:
+            return 0
+        if length > self.depth:
+            return self.period_ns // NUDGE_FRACTION
+        if length < self.depth - 1:
+            return -(self.period_ns // NUDGE_FRACTION)
+        return 0
 
     def _sleep_until(self, deadline: int) -> None:
         remaining = deadline - time.monotonic_ns()
@@ -326,11 +356,13 @@ class Streamer:
         return ControllerFaultError(exc.code, f"KRNX call failed after {sent} samples: {exc};"
                                               " the stream stopped")
 
-    def _feedback(self, start: int, sent: int, length: int, motion: MotionData) -> None:
+    def _feedback(self, start: int, sent: int, length: int, motion: MotionData,
+                  index: int | None) -> None:
         if self.on_feedback is None:
             return
         seq = self._record.seqs[-1] if self._record.seqs else -1
+        target = None if index is None else self.plan.target_pose(index)
         self.on_feedback(Feedback(t_ns=start, sent=sent, seq=seq, buffer_length=length,
                                   rtc_switch=True, error_code=0,
                                   actual_pose=Pose.from_krnx(motion.xyzoat),
-                                  actual_joints=motion.ang))
+                                  actual_joints=motion.ang, index=index, target=target))

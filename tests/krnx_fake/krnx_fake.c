@@ -5,6 +5,7 @@
  * Written for labd; no vendor code.
  */
 #include <math.h>
+#include <stdio.h>
 #include <stddef.h>
 #include <string.h>
 
@@ -13,7 +14,10 @@
 #define KRNX_E_COMPDATA (-0x100a)
 #define KRNX_E_ASERROR (-0x1020)
 #define KRNX_E_CONNECT (-0x2007)
+#define KRNX_WARN_SING (-0x1015)
 #define KRNX_E_RT_NOTCONNECT (-0x2103)
+#define KRNX_CYC_KIND_LEGACY 0x0017
+#define KRNX_CYC_KIND_XYZOAT 0x0200
 
 typedef struct { short cyc; short buf; short interpolation; } TKrnxRtcInfo;
 
@@ -49,6 +53,10 @@ static unsigned short sent_seq;
 static int sent_count;
 static int rtc_switch;
 static int error_code;
+static unsigned short cyclic_kind = KRNX_CYC_KIND_LEGACY;
+static unsigned short refused_kind;  /* bits the "controller" will not send */
+static char last_mon_cmd[128];
+static int modstable = -1;
 
 /* --- inspection helpers for the test ---------------------------------------------------- */
 int fake_sizeof_motion_data_ex(void) { return (int)sizeof(TKrnxCurMotionDataEx); }
@@ -58,6 +66,9 @@ int fake_comp_mask(void) { return comp_mask; }
 const char *fake_host(void) { return host; }
 int fake_last_sent(float *comp) { memcpy(comp, sent, sizeof(sent)); return sent_seq; }
 void fake_set_error(int code) { error_code = code; }
+void fake_refuse_kind(unsigned short kind) { refused_kind = kind; }
+const char *fake_last_mon_cmd(void) { return last_mon_cmd; }
+int fake_modstable(void) { return modstable; }
 
 /* --- the KRNX functions ------------------------------------------------------------------ */
 int krnx_Open(int cont_no, char *hostname)
@@ -65,10 +76,55 @@ int krnx_Open(int cont_no, char *hostname)
     if (strcmp(hostname, "unreachable") == 0) return KRNX_E_CONNECT;
     strncpy(host, hostname, sizeof(host) - 1);
     opened = cont_no;
+    cyclic_kind = KRNX_CYC_KIND_LEGACY;  /* the library's default at every open */
     return cont_no;
 }
 
 int krnx_Close(int cont_no) { if (cont_no != opened) return KRNX_E_BADARGS; opened = -1; return 0; }
+
+int krnx_GetKrnxVersion(char *ver_text, int ver_len)
+{
+    strncpy(ver_text, "KRNX fake 0.0.1", (size_t)ver_len);
+    ver_text[ver_len - 1] = 0;
+    return 0;
+}
+
+int krnx_SetRtCyclicDataKind(int cont_no, unsigned short kind)
+{
+    if (cont_no != opened) return KRNX_E_BADARGS;
+    cyclic_kind = kind;
+    return 0;
+}
+
+int krnx_GetRtCyclicDataKind(int cont_no, unsigned short *krnx_kind, unsigned short *as_kind)
+{
+    if (cont_no != opened) return KRNX_E_BADARGS;
+    *krnx_kind = cyclic_kind;
+    *as_kind = (unsigned short)(cyclic_kind & ~refused_kind);
+    return 0;
+}
+
+int krnx_GetRobotName(int cont_no, int robot_no, char *robot_name)
+{
+    (void)robot_no;
+    if (cont_no != opened) return KRNX_E_BADARGS;
+    strcpy(robot_name, "MC004N-A001");
+    return 0;
+}
+
+/* answers the three monitor commands labd sends; records the last one */
+int krnx_ExecMon(int cont_no, const char *cmd, char *buffer, int buffer_sz, int *as_err_code)
+{
+    if (cont_no != opened) return KRNX_E_BADARGS;
+    strncpy(last_mon_cmd, cmd, sizeof(last_mon_cmd) - 1);
+    *as_err_code = 0;
+    if (strcmp(cmd, "TYPE SWITCH(ZDBLREFFLT_MODSTABLE)") == 0) snprintf(buffer, (size_t)buffer_sz, "%d\r\n", modstable);
+    else if (strcmp(cmd, "TYPE SYSDATA(ZROB.NOWAXIS,1)") == 0) snprintf(buffer, (size_t)buffer_sz, "6\r\n");
+    else if (strcmp(cmd, "SW ZDBLREFFLT_MODSTABLE=OFF") == 0) { modstable = 0; buffer[0] = 0; }
+    else if (strcmp(cmd, "SW ZDBLREFFLT_MODSTABLE=ON") == 0) { modstable = -1; buffer[0] = 0; }
+    else { *as_err_code = -1; buffer[0] = 0; }
+    return 0;
+}
 
 int krnx_SetRtcInfo(int cont_no, TKrnxRtcInfo *info)
 {
@@ -151,9 +207,11 @@ int krnx_GetCurMotionDataEx(int cont_no, int robot_no, TKrnxCurMotionDataEx *md)
         md->enc_ref[j] = 2000 + j;
         md->ang_vel[j] = md->ang_vel_ref[j] = -3.0f;
     }
+    /* like libkrnx: the pose is filled only when the controller sends the XYZOAT kind */
+    int pose = (cyclic_kind & ~refused_kind & KRNX_CYC_KIND_XYZOAT) != 0;
     for (int i = 0; i < 6; i++) {
-        md->xyzoat[i] = 100.0f + i;
-        md->xyzoat_ref[i] = 200.0f + i;
+        md->xyzoat[i] = pose ? 100.0f + i : 0.0f;
+        md->xyzoat_ref[i] = pose ? 200.0f + i : 0.0f;
     }
     md->xyzoat_vel = 7.0f;
     md->xyzoat_vel_ref = 8.0f;
@@ -177,7 +235,7 @@ int krnx_XyzoatToJoint(int cont_no, int robot_no, const float *xyzoat, float *jo
     (void)robot_no;
     if (cont_no != opened) return KRNX_E_BADARGS;
     for (int j = 0; j < KRNX_MAXAXES; j++) joint[j] = j < 6 ? old_joint[j] + xyzoat[j] / 1000.0f : 0.0f;
-    return 0;
+    return xyzoat[0] == 999.0f ? KRNX_WARN_SING : 0;  /* x = 999 mm: "near a singularity" */
 }
 
 int krnx_JointToXyzoat(int cont_no, int robot_no, const float *joint, float *xyzoat)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -120,6 +121,9 @@ class ControllerModel:
         self.heartbeat_armed = False
         self.last_command_ns = 0
         self.rtc_start_pose: Pose | None = None
+        # ticks the emulator's thread owes after a host stall (set by the Emulator): samples that
+        # the real controller, whose clock never stalls, would already have applied
+        self.ticks_owed: Callable[[], int] = lambda: 0
         # the AS shared variables the command channel can GET/SET (labd_srv.as declares them)
         self.variables: dict[str, float] = {
             "labd_hbtmo": config.heartbeat_timeout,  # heartbeat timeout (s)
@@ -250,7 +254,7 @@ class ControllerModel:
         with self.lock:
             if not self.rtc_switch:
                 return  # like the real controller: samples outside RTC mode are ignored
-            if len(self.fifo) >= self.config.fifo_capacity:
+            if len(self.fifo) >= self.config.fifo_capacity + self.ticks_owed():
                 self.raise_error(EmulatorError.RTC_FIFO_OVERFLOW)
                 return
             self.fifo.append((seq, comp))
@@ -281,6 +285,10 @@ class ControllerModel:
             return self._snapshot(now_ns)
 
     def _rtc_target(self) -> FloatArray:
+        # The FIFO is a jitter buffer: the first sample is applied once `rtc_depth` have
+        # arrived (SetRtcInfo's buf), so the stream then runs that many cycles ahead.
+        if not self.received_any and len(self.fifo) < self.rtc_depth:
+            return self.rtc_base + self.comp
         if self.fifo:
             seq, comp = self.fifo.popleft()
             mask = np.array([(self.comp_mask >> j) & 1 for j in range(AXES)], dtype=float)

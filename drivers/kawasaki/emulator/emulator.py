@@ -13,14 +13,13 @@ fault: what a loaded host does to the tick thread, which the emulator must ride 
 The controller it plays has a clock that never stalls; the thread standing in for it does (a VM's
 scheduler, the GIL). So the cycle runs on a schedule, tick n at t₀ + n·cycle, and each tick is
 stamped with its scheduled time, the time it stands for. A thread that wakes late runs the ticks
-it owes back to back, taking each sample off the wire first. What it must not do is find the FIFO
-empty because it ran ticks faster than the streamer could see them: the streamer keeps `depth`
-samples queued against the last state it saw, so the sample tick n needs is sent once the state of
-tick n − depth is out. A real controller publishes that state on time; an emulator thread that
-was late by L published it L late, and gives the streamer L more: a tick that would starve waits
-until its scheduled time + L, and the catch-up goes at the streamer's refill rate. An empty FIFO
-after that is an underrun the real controller would have had too: the streamer was late, and the
-ticks keep to the schedule, underrunning, until a sample comes.
+it owes back to back, taking each sample off the wire first; the samples that arrived while it
+was late count against the FIFO's capacity only beyond the ticks it owes, since the real
+controller would have applied those already. What it must not do is find the FIFO empty because
+it ran ticks faster than the streamer could send them: a tick that would starve waits until its
+scheduled time + L (L: how late recent states went out), and the catch-up goes at the streamer's
+rate. An empty FIFO after that is an underrun the real controller would have had too: the
+streamer was late, and the ticks keep to the schedule, underrunning, until a sample comes.
 Behind by more than `max_lag`, or after `stall()`, the clock starts over from now.
 """
 
@@ -85,6 +84,8 @@ class Emulator:
         # schedule until a sample comes (waiting on each would let the clock slip tick by tick)
         self._underrunning = False
         self._period_ns = self._drifted_period(self.config.drift_ppm)
+        self._next_tick_ns: int | None = None  # scheduled time of the next tick, while running
+        self.model.ticks_owed = self._ticks_owed
         self._thread: threading.Thread | None = None
 
     # --- lifecycle ---------------------------------------------------------------------
@@ -231,6 +232,7 @@ class Emulator:
             while self._host_stalls:
                 time.sleep(self._host_stalls.popleft())
             if self._stalled.is_set():
+                self._next_tick_ns = None  # a frozen controller owes nothing: its clock stopped
                 while self._stalled.is_set() and not self._stop.is_set():
                     time.sleep(0.001)
                 next_tick = wake_at = time.monotonic_ns()
@@ -240,9 +242,19 @@ class Emulator:
                 self.clock_restarts += 1
                 log.warning("kawasaki.emulator.clock_restarted", behind_ms=(now - next_tick) / 1e6)
                 next_tick = now
+            self._next_tick_ns = next_tick
             while next_tick <= now and self._run_tick(next_tick):
                 next_tick += self._period_ns
+                self._next_tick_ns = next_tick
             wake_at = next_tick if next_tick > now else now + RETRY_NS
+
+    def _ticks_owed(self) -> int:
+        """Ticks whose scheduled time has passed and that this thread has not run yet (a host
+        stall): the real controller would have taken that many samples off its FIFO by now."""
+        scheduled = self._next_tick_ns
+        if scheduled is None:
+            return 0
+        return max(0, (time.monotonic_ns() - scheduled) // self._period_ns + 1)
 
     def _run_tick(self, scheduled_ns: int) -> bool:
         """Run the tick scheduled at `scheduled_ns`, unless it would starve before the streamer

@@ -30,7 +30,7 @@ from drivers.kawasaki.emulator.controller import (
 )
 from drivers.kawasaki.emulator.listener import Listener
 from drivers.kawasaki.faults import KinematicsError, ProtocolError
-from drivers.kawasaki.krnx_codes import KrnxCode
+from drivers.kawasaki.krnx_codes import CyclicKind, KrnxCode
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.rtc_wire import (
     COMP,
@@ -56,13 +56,20 @@ class ReceivedSample:
     comp: tuple[float, ...]
 
 
-def state_frame(state: CyclicState) -> StateFrame:
+NO_POSE = (0.0,) * 6
+
+
+def state_frame(state: CyclicState, kind: int = CyclicKind.LEGACY) -> StateFrame:
+    """The cyclic packet for `state`, with the tool pose only if `kind` asks for it (as libkrnx
+    fills TKrnxCurMotionDataEx.xyzoat only for KRNX_CYC_KIND_XYZOAT)."""
     p = state.panel
     panel = (PANEL_ESTOP * p.estop | PANEL_HELD * p.held | PANEL_MOTOR * p.motor_on
              | PANEL_REPEAT * p.repeat | PANEL_CYCLE * p.cycle | PANEL_ERROR * p.error)
+    with_pose = bool(kind & CyclicKind.XYZOAT)
     return StateFrame(state.tick, state.t_ns, state.last_seq, state.buffer_length,
                       state.rtc_switch, state.error_code, state.status_bits, state.underruns,
-                      state.ang, state.ang_ref, state.xyzoat, state.xyzoat_ref, panel)
+                      state.ang, state.ang_ref, state.xyzoat if with_pose else NO_POSE,
+                      state.xyzoat_ref if with_pose else NO_POSE, panel)
 
 
 class RtcServer(Listener):
@@ -80,6 +87,7 @@ class RtcServer(Listener):
         self._receive_lock = threading.Lock()
         self.received: deque[ReceivedSample] = deque(maxlen=200_000)
         self.link_drops: list[int] = []  # monotonic ns of every injected drop
+        self.cyclic_kind = int(CyclicKind.LEGACY)  # per connection, the library's default
 
     def drop_link(self) -> None:
         """Cut the client's connection now (the cable is pulled)."""
@@ -97,7 +105,7 @@ class RtcServer(Listener):
             return
         try:
             with self._send_lock:
-                client.sendall(state_frame(state).pack())
+                client.sendall(state_frame(state, self.cyclic_kind).pack())
         except OSError:
             self._disconnect(client)
 
@@ -117,6 +125,7 @@ class RtcServer(Listener):
         self._disconnect()
         with self._receive_lock, self._send_lock:
             self._client, self._reader = client, FrameReader()
+            self.cyclic_kind = int(CyclicKind.LEGACY)
 
     def _disconnect_all(self) -> None:
         self._disconnect()
@@ -206,7 +215,15 @@ class RtcServer(Listener):
         m = self.model
         if op == "hello":
             return {"axes": AXES, "cycle_ms": round(m.config.cycle * 1000)}
-        if op == "set_rtc_info":
+        if op == "set_rt_cyclic_data_kind":
+            kind = int(args["kind"])
+            if not 0 <= kind <= CyclicKind.SUPPORTED:
+                raise ValueError(f"cyclic kind 0x{kind:X} has bits beyond"
+                                 f" 0x{CyclicKind.SUPPORTED:X}")
+            self.cyclic_kind = kind
+        elif op == "get_rt_cyclic_data_kind":
+            return [self.cyclic_kind, self.cyclic_kind]
+        elif op == "set_rtc_info":
             m.set_rtc_info(int(args["cyc"]), int(args["buf"]), int(args["interpolation"]))
         elif op == "set_rtc_comp_mask":
             m.set_comp_mask(int(args["mask"]))
