@@ -8,8 +8,11 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test bench lint clean
 
 # The MQTT tests start a real mosquitto broker; it is installed here if absent (root, as in CI).
-# The service tests check the unit with systemd-analyze, installed likewise.
+# The service tests check the unit with systemd-analyze, installed likewise. The KRNX tests
+# compile a fake libkrnx and a layout probe against the vendor's krnx.h with gcc, likewise.
 $(STAMP): pyproject.toml
+	@command -v cc >/dev/null || command -v gcc >/dev/null || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc libc6-dev >/dev/null)
 	@command -v mosquitto >/dev/null || test -x /usr/sbin/mosquitto || \
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mosquitto >/dev/null)
 	@command -v systemd-analyze >/dev/null || \
