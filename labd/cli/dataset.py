@@ -12,10 +12,10 @@ import json
 import shlex
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from drivers.twin.liquid import LiquidTruth
+from labd.cli.plan import add_mix_options, mix_from_args, progress_printer
 from labd.config import load_settings
 from labd.datasets.format import DEFAULT_LENGTH_S
 from labd.datasets.generate import generate_recipes
@@ -23,7 +23,6 @@ from labd.datasets.info import describe, render
 from labd.datasets.splits import VALIDATION_FRACTION
 from labd.datasets.synth import VisionNoise, synthesise
 from labd.datasets.writer import DatasetWriter
-from plans.acquisition import KINDS, SEED_MIX, Mix
 from plans.campaign import load_campaign
 
 
@@ -38,41 +37,6 @@ def command_line(args: argparse.Namespace) -> str:
     """The command as typed, for the file's `command` attribute."""
     argv = getattr(args, "argv", None)
     return shlex.join(["labd", *(sys.argv[1:] if argv is None else argv)])
-
-
-def add_mix_options(parser: argparse.ArgumentParser) -> None:
-    """--mix, --count, --seed and --share: an acquisition campaign drawn by `plans.acquisition`."""
-    parser.add_argument("--mix", choices=["seed"], help="draw the seed's mix of profiles (§2.3)")
-    parser.add_argument("--count", type=int, default=9822, help="trials (default 9822)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--share", action="append", default=[], metavar="KIND=SHARE",
-                        help=f"change one kind's share of the mix (kinds: {', '.join(KINDS)})")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="processes making the optimised recipes (default 1)")
-
-
-def mix_from_args(args: argparse.Namespace) -> Mix:
-    shares = SEED_MIX.shares()
-    for text in args.share:
-        kind, _, value = text.partition("=")
-        if kind not in shares:
-            raise ValueError(f"--share {text!r}: unknown kind {kind!r}; kinds are "
-                             f"{', '.join(KINDS)}")
-        try:
-            shares[kind] = float(value)
-        except ValueError:
-            raise ValueError(f"--share {text!r}: SHARE must be a number") from None
-    return Mix.model_validate(shares)
-
-
-def _progress(label: str) -> Callable[[int, int], None]:
-    started = time.monotonic()
-
-    def report(done: int, total: int) -> None:
-        if done == total or done % max(1, total // 20) == 0:
-            print(f"  {label}: {done}/{total} ({time.monotonic() - started:.0f} s)",
-                  file=sys.stderr, flush=True)
-    return report
 
 
 # ---- labd dataset synth -------------------------------------------------------------------
@@ -113,11 +77,11 @@ def synth_command(args: argparse.Namespace) -> int:
         else:
             recipes = generate_recipes(args.count, args.seed, model, mix=mix_from_args(args),
                                        limits=settings.limits, record_s=args.length,
-                                       workers=args.workers, progress=_progress("recipes"))
+                                       workers=args.workers, progress=progress_printer("recipes"))
             name = f"acq-seed-{args.seed}"
         planned = time.monotonic()
         synthesise(recipes, LiquidTruth(model, settings.twin), writer, campaign=name,
-                   noise=noise, seed=args.seed, progress=_progress("twin"))
+                   noise=noise, seed=args.seed, progress=progress_printer("twin"))
     done = time.monotonic()
     print(f"wrote {args.output}: {len(recipes)} trials × {args.length:g} s "
           f"(recipes {planned - started:.1f} s, twin and file {done - planned:.1f} s)")

@@ -1,4 +1,5 @@
-"""`labd plan …`: make recipes (standard profiles, input shaping) and export the recipe schema.
+"""`labd plan …`: make recipes (standard profiles, input shaping, optimal control), acquisition
+campaigns, and export the recipe schema.
 
 Each sub-command is one `configure_<name>(parser)` function, which adds its options and sets
 its handler, plus one `add_parser` line in `register`. `summarize` and `print_summary` are
@@ -11,6 +12,8 @@ import argparse
 import json
 import math
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +21,10 @@ import numpy as np
 from pydantic import ValidationError
 
 from labd.config import load_settings
+from labd.datasets.generate import estimate, generate_recipes, write_campaign
 from plans import ocp, profiles
+from plans.acquisition import KINDS, SEED_MIX, Mix, kind_of
+from plans.campaign import CampaignPolicy
 from plans.models import MSDModel
 from plans.recipe import Limits, Recipe, json_schema
 from plans.shaping import SHAPERS, for_modes, peaks, shape, time_scaled
@@ -33,6 +39,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     configure_profile(sub.add_parser("profile", help="a standard profile, optionally shaped"))
     configure_schema(sub.add_parser("schema", help="print the recipe JSON Schema"))
     configure_optimal(sub.add_parser("optimal", help="optimal control on the sloshing model"))
+    configure_campaign(sub.add_parser("campaign", help="an acquisition campaign (seed mix)"))
 
 
 # ---- shared by every planner --------------------------------------------------------------
@@ -113,6 +120,42 @@ def save_if_asked(recipe: Recipe, output: Path | None) -> None:
         return
     recipe.save(output)
     print(f"wrote {output}")
+
+
+def add_mix_options(parser: argparse.ArgumentParser) -> None:
+    """--mix, --count, --seed and --share: an acquisition campaign drawn by `plans.acquisition`."""
+    parser.add_argument("--mix", choices=["seed"], help="draw the seed's mix of profiles (§2.3)")
+    parser.add_argument("--count", type=int, default=9822, help="trials (default 9822)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--share", action="append", default=[], metavar="KIND=SHARE",
+                        help=f"change one kind's share of the mix (kinds: {', '.join(KINDS)})")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes making the optimised recipes (default 1)")
+
+
+def mix_from_args(args: argparse.Namespace) -> Mix:
+    shares = SEED_MIX.shares()
+    for text in args.share:
+        kind, _, value = text.partition("=")
+        if kind not in shares:
+            raise ValueError(f"--share {text!r}: unknown kind {kind!r}; kinds are "
+                             f"{', '.join(KINDS)}")
+        try:
+            shares[kind] = float(value)
+        except ValueError:
+            raise ValueError(f"--share {text!r}: SHARE must be a number") from None
+    return Mix.model_validate(shares)
+
+
+def progress_printer(label: str) -> Callable[[int, int], None]:
+    """A progress callback printing to stderr about every 5 %."""
+    started = time.monotonic()
+
+    def report(done: int, total: int) -> None:
+        if done == total or done % max(1, total // 20) == 0:
+            print(f"  {label}: {done}/{total} ({time.monotonic() - started:.0f} s)",
+                  file=sys.stderr, flush=True)
+    return report
 
 
 # ---- labd plan profile --------------------------------------------------------------------
@@ -277,4 +320,51 @@ def optimal_command(args: argparse.Namespace) -> int:
         print(f"  {solver['solver']}: {solver['status']}, {solver['iterations']} iterations, "
               f"{solver['solve_time_s']:.3f} s, objective {solver['objective']:.6g}")
     save_if_asked(recipe, args.output)
+    return 0
+
+
+# ---- labd plan campaign -------------------------------------------------------------------
+
+def configure_campaign(parser: argparse.ArgumentParser) -> None:
+    add_mix_options(parser)
+    parser.add_argument("--record", type=float, default=6.0,
+                        help="recording per trial, motion plus settle (s; default 6, the "
+                             "dataset window)")
+    parser.add_argument("--name", help="campaign name (default acq-seed-SEED)")
+    parser.add_argument("-o", "--output", type=Path, required=True,
+                        help="directory for campaign.toml and recipes/")
+    parser.add_argument("--force", action="store_true", help="replace an existing campaign")
+    parser.set_defaults(handler=campaign_command)
+
+
+def campaign_command(args: argparse.Namespace) -> int:
+    if args.mix is None:
+        raise ValueError("--mix is required (the only mix is 'seed')")
+    if not (math.isfinite(args.record) and 1.0 <= args.record <= 60.0):
+        raise ValueError(f"--record must be between 1 and 60 s, got {args.record}")
+    settings = load_settings(args.config)
+    model = settings.msd_model()
+    name = args.name or f"acq-seed-{args.seed}"
+    target = args.output / "campaign.toml"
+    if target.exists() and not args.force:  # before hours of planning, not after
+        raise FileExistsError(f"{target} already exists; pass --force to replace it")
+    recipes = generate_recipes(args.count, args.seed, model, mix=mix_from_args(args),
+                               limits=settings.limits, record_s=args.record,
+                               workers=args.workers, progress=progress_printer("recipes"))
+    policy = CampaignPolicy()
+    path = write_campaign(recipes, args.output, name, policy=policy, force=args.force)
+    roi = settings.camera.roi
+    cost = estimate(recipes, model, policy, roi.width * roi.height, settings.camera.frame_rate)
+    kinds: dict[str, int] = {}
+    for recipe in recipes:
+        kinds[kind_of(recipe)] = kinds.get(kind_of(recipe), 0) + 1
+    print(f"wrote {path}: {len(recipes)} recipes ("
+          + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())) + ")")
+    hours = {key: getattr(cost, key) / 3600 for key in
+             ("total_s", "motion_s", "recording_s", "settle_wait_s", "overhead_s")}
+    print(f"  on the robot: about {hours['total_s']:.1f} h (motion {hours['motion_s']:.2f} h, "
+          f"recording with settle {hours['recording_s']:.2f} h, waiting for the liquid "
+          f"{hours['settle_wait_s']:.2f} h, overhead {hours['overhead_s']:.2f} h)")
+    print(f"  disk: up to {cost.disk_bytes / 1e9:.0f} GB of MCAP "
+          f"({cost.disk_bytes / max(cost.trials, 1) / 1e6:.0f} MB per trial, frames uncompressed)")
     return 0
