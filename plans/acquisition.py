@@ -27,19 +27,11 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, model_validator
 
 from plans import ocp
+from plans.kinds import INDUSTRIAL_KINDS, KINDS, OPTIMISED_KINDS, family_of
 from plans.models import MSDModel
 from plans.profiles import random_recipe
 from plans.recipe import DEFAULT_LIMITS, Limits, Recipe
 from plans.shaping import for_modes, shape
-
-INDUSTRIAL_KINDS: Final = ("trapezoid", "cycloidal", "harmonic", "spline", "zv")
-OPTIMISED_KINDS: Final = ("ocp.min_slosh", "ocp.time_optimal", "ocp.mixing")
-KINDS: Final = INDUSTRIAL_KINDS + OPTIMISED_KINDS
-
-
-def family_of(kind: str) -> str:
-    """"optimised" for optimal-control solutions (`ocp.*`), else "industrial"."""
-    return "optimised" if kind.startswith("ocp.") else "industrial"
 
 
 class Mix(BaseModel):
@@ -85,28 +77,6 @@ class Mix(BaseModel):
 
 
 SEED_MIX: Final = Mix()
-
-_OCP_KINDS: Final = {"time": "ocp.time_optimal", "slosh": "ocp.min_slosh",
-                     "mixing": "ocp.mixing"}
-
-
-def kind_of(recipe: Recipe) -> str:
-    """The profile kind of any recipe, from its meta: the acquisition kind when it has one,
-    else `ocp.<goal>` for optimal control, the shaper's name for a shaped profile, or the
-    generator's name ("custom" when the meta says nothing)."""
-    meta = recipe.meta
-    acquisition = meta.get("acquisition")
-    if isinstance(acquisition, dict) and isinstance(acquisition.get("kind"), str):
-        return str(acquisition["kind"])
-    problem = meta.get("problem")
-    if meta.get("generator") == "ocp" and isinstance(problem, dict):
-        return _OCP_KINDS.get(str(problem.get("goal")), "ocp")
-    shaper = meta.get("shaper")
-    if isinstance(shaper, dict) and isinstance(shaper.get("kind"), str):
-        return str(shaper["kind"])
-    generator = meta.get("generator")
-    return str(generator) if isinstance(generator, str) else "custom"
-
 
 @dataclass(frozen=True)
 class TrialSpec:

@@ -9,10 +9,11 @@ trials), in mm and %, with the seed's own figures in `SEED_TABLE1` to put beside
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from typing import Final, TypedDict
+from typing import Final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from typing_extensions import TypedDict  # pydantic needs it for TypedDict fields on 3.11
 
 FloatArray = NDArray[np.float64]
 

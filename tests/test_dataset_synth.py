@@ -20,8 +20,9 @@ from labd.datasets.synth import VisionNoise, synthesise
 from labd.datasets.trial import TrialInfo, TrialSeries, to_row
 from labd.datasets.writer import DatasetWriter, SetupMismatchError
 from plans import profiles
-from plans.acquisition import SEED_MIX, Mix, draw_plan, kind_of, make_recipe
+from plans.acquisition import SEED_MIX, Mix, draw_plan, make_recipe
 from plans.campaign import Campaign
+from plans.kinds import kind_of
 from plans.models import EXAMPLE_TANK, Fluid, MSDModel, Tank
 from plans.validation import masked_metrics
 

@@ -8,8 +8,9 @@ import pytest
 
 from labd.cli import main
 from labd.datasets.generate import estimate, generate_recipes
-from plans.acquisition import SEED_MIX, kind_of
+from plans.acquisition import SEED_MIX
 from plans.campaign import CampaignPolicy, load_campaign
+from plans.kinds import kind_of
 from plans.models import EXAMPLE_TANK, MSDModel
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)

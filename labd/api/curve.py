@@ -38,6 +38,7 @@ REFUSAL_LOG_INTERVAL_S = 60.0
 
 READ_ONLY_METHODS = frozenset({
     "status", "queue.list", "queue.get", "history.list", "recipe.validate", "plan.preview",
+    "results.list", "results.summary",
 })
 """What a read-only key may call: nothing here queues, moves, pauses or removes anything. A method
 missing from this list is refused to read-only keys, so a new method is closed until listed."""

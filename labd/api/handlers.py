@@ -27,6 +27,8 @@ from labd.api.params import (
     QueueMoveParams,
     QueueRemoveParams,
     RecipeValidateParams,
+    ResultsListParams,
+    ResultsSummaryParams,
     RunPauseParams,
     validate_params,
 )
@@ -41,6 +43,7 @@ from labd.journal import (
     Journal,
     NotFoundError,
 )
+from labd.journal.results import summaries, trial_lines
 from labd.journal.store import ADHOC_CAMPAIGN
 from plans.models import MSDModel
 from plans.recipe import Limits, Recipe
@@ -73,6 +76,8 @@ class Handlers:
             "run.resume": (NoParams, self.run_resume),
             "run.abort": (NoParams, self.run_abort),
             "history.list": (HistoryListParams, self.history_list),
+            "results.list": (ResultsListParams, self.results_list),
+            "results.summary": (ResultsSummaryParams, self.results_summary),
             "recipe.validate": (RecipeValidateParams, self.recipe_validate),
             "plan.preview": (PlanPreviewParams, self.plan_preview),
         }
@@ -174,6 +179,17 @@ class Handlers:
                                        before_id=params.before_id,
                                        campaign_id=params.campaign_id, item_id=params.item_id)
         return page.model_dump(mode="json")
+
+    async def results_list(self, params: ResultsListParams) -> JsonValue:
+        lines = await self._journal.run(trial_lines, campaigns=params.campaigns,
+                                        since=params.since, limit=params.limit,
+                                        offset=params.offset)
+        return {"trials": [line.model_dump(mode="json") for line in lines]}
+
+    async def results_summary(self, params: ResultsSummaryParams) -> JsonValue:
+        lines = await self._journal.run(trial_lines, campaigns=params.campaigns,
+                                        since=params.since)
+        return {"summaries": [table.model_dump(mode="json") for table in summaries(lines)]}
 
     # -- planning -------------------------------------------------------------------------------
 

@@ -112,6 +112,28 @@ class HistoryListParams(Params):
     item_id: RowId | None = None
 
 
+CampaignKey = RowId | Annotated[str, Field(min_length=1, max_length=80, pattern=CAMPAIGN_NAME)]
+
+MAX_RESULTS_PAGE = 10_000
+
+
+class ResultsListParams(Params):
+    """Trial runs, oldest first: of `campaigns` (names or ids; none: all), started at or after
+    `since` (Unix seconds), `limit` per page from `offset`."""
+
+    campaigns: list[CampaignKey] = Field(default_factory=list, max_length=1000)
+    since: float | None = Field(default=None, allow_inf_nan=False)
+    limit: int = Field(default=1000, ge=1, le=MAX_RESULTS_PAGE)
+    offset: int = Field(default=0, ge=0, le=MAX_ID)
+
+
+class ResultsSummaryParams(Params):
+    """Each campaign's Table 1 over the same selection as `results.list` (no paging)."""
+
+    campaigns: list[CampaignKey] = Field(default_factory=list, max_length=1000)
+    since: float | None = Field(default=None, allow_inf_nan=False)
+
+
 class RecipeValidateParams(Params):
     """The recipe is checked by the handler, which reports its errors as the result."""
 

@@ -18,11 +18,13 @@ from labd.cli import (
     keys,
     model,
     plan,
+    results,
     service,
     vision,
 )
 
-COMMAND_GROUPS = (service, demo, client, keys, model, plan, vision, calibrate, emulator, dataset)
+COMMAND_GROUPS = (service, demo, client, keys, model, plan, vision, calibrate, emulator, dataset,
+                  results)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -23,8 +23,9 @@ from pydantic import ValidationError
 from labd.config import load_settings
 from labd.datasets.generate import estimate, generate_recipes, write_campaign
 from plans import ocp, profiles
-from plans.acquisition import KINDS, SEED_MIX, Mix, kind_of
+from plans.acquisition import SEED_MIX, Mix
 from plans.campaign import CampaignPolicy
+from plans.kinds import KINDS, kind_of
 from plans.models import MSDModel
 from plans.recipe import Limits, Recipe, json_schema
 from plans.shaping import SHAPERS, for_modes, peaks, shape, time_scaled

@@ -19,7 +19,7 @@ from drivers.twin.liquid import LiquidTruth
 from labd.datasets.splits import recipe_hash
 from labd.datasets.trial import TrialInfo, TrialSeries
 from labd.datasets.writer import DatasetWriter
-from plans.acquisition import family_of, kind_of
+from plans.kinds import family_of, kind_of
 from plans.recipe import Recipe
 
 FloatArray = NDArray[np.float64]

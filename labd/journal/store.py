@@ -144,6 +144,11 @@ class Journal:
         # One snapshot for the several SELECTs of a view, also for a reader in another process.
         return self._transaction("BEGIN DEFERRED")
 
+    def snapshot(self) -> Any:
+        """A read transaction on the connection, for views kept outside this class
+        (`labd.journal.results`): `with journal.snapshot() as conn: conn.execute(…)`."""
+        return self._read()
+
     def _log(self, conn: sqlite3.Connection, event: str, message: str, *,
              campaign_id: int | None = None, item_id: int | None = None,
              data: dict[str, JsonValue] | None = None) -> None:
