@@ -9,6 +9,14 @@ feedback.
     krnx = ProcessKrnx(functools.partial(CtypesKrnx, "/opt/krnx/libkrnx.so", "192.168.0.2"))
 
 The factory must be picklable (a class and its arguments): the child is started with `spawn`.
+
+The child must not outlive its parent: on a real F60 the stream would go on without its
+supervisor. The parent holds the write end of a "lifeline" pipe and never writes to it; the
+kernel closes it when the parent dies, however it dies (kill -9 included). A thread in the child
+blocks reading the other end, and at EOF sets the streamer's stop flag, so the stream stops at
+its next cycle; the child then holds the robot program through KRNX and exits. (PR_SET_PDEATHSIG
+was not used: it fires when the parent *thread* that started the child ends, and `open()` runs
+in a worker thread of the event loop.)
 """
 
 from __future__ import annotations
@@ -20,6 +28,8 @@ from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
+import structlog
+
 from drivers.kawasaki.faults import KrnxError
 from drivers.kawasaki.krnx import KrnxApi, MotionData, PanelInfo, RtcInfo
 from drivers.kawasaki.krnx_codes import KrnxCode
@@ -28,34 +38,78 @@ from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.streamer import Feedback, Streamer, StreamResult
 from plans.recipe import Recipe
 
+log = structlog.get_logger(__name__)
+
 KrnxFactory = Callable[[], KrnxApi]
 STARTUP_TIMEOUT = 30.0  # s for a fresh interpreter to import numpy & co. and open KRNX
 PLAN_TIMEOUT = 300.0  # s for the IK of a long recipe (one KRNX call per sample)
 
 
-def _child(factory: KrnxFactory, conn: Connection, stop: Any) -> None:
-    """The child's loop: one request, one answer; 'stream' answers with feedback, then done."""
+def _watch_lifeline(lifeline: Connection, parent_gone: threading.Event, stop: Any) -> None:
+    """Block until the parent's end of the lifeline closes, then stop the stream."""
+    with contextlib.suppress(EOFError, OSError):
+        while True:
+            lifeline.recv()  # the parent never writes; anything read is ignored
+    parent_gone.set()
+    stop.set()
+
+
+def _child(factory: KrnxFactory, conn: Connection, stop: Any, lifeline: Connection) -> None:
+    """The child's loop: one request, one answer; 'stream' answers with feedback, then done.
+    When the parent dies, a stream stops at its next cycle and the robot program is held."""
+    parent_gone = threading.Event()
+    threading.Thread(target=_watch_lifeline, args=(lifeline, parent_gone, stop),
+                     name="kawasaki-rt-lifeline", daemon=True).start()
     krnx = factory()
-    while True:
-        try:
-            request = conn.recv()
-        except EOFError:
-            return
-        name, args, kwargs = request
-        if name == "exit":
+
+    def relay(message: tuple[str, Any]) -> None:
+        if parent_gone.is_set():
             return
         try:
-            if name == "plan":
-                conn.send(("ok", plan_stream(krnx, *args, **kwargs)))
-            elif name == "stream":
-                stop.clear()
-                streamer = Streamer(krnx, *args, stop_event=stop,
-                                    on_feedback=lambda fb: conn.send(("feedback", fb)), **kwargs)
-                conn.send(("done", streamer.run()))
-            else:
-                conn.send(("ok", getattr(krnx, name)(*args, **kwargs)))
-        except Exception as exc:  # sent to the parent, raised there
-            conn.send(("error", exc))
+            conn.send(message)
+        except OSError:  # the parent is gone (EPIPE): stop, as the lifeline would
+            parent_gone.set()
+            stop.set()
+
+    try:
+        while not parent_gone.is_set():
+            try:
+                name, args, kwargs = conn.recv()
+            except (EOFError, OSError):
+                return
+            if name == "exit":
+                return
+            try:
+                if name == "plan":
+                    relay(("ok", plan_stream(krnx, *args, **kwargs)))
+                elif name == "stream":
+                    stop.clear()
+                    if parent_gone.is_set():
+                        stop.set()
+                    streamer = Streamer(krnx, *args, stop_event=stop,
+                                        on_feedback=lambda fb: relay(("feedback", fb)), **kwargs)
+                    result = streamer.run()
+                    if parent_gone.is_set():
+                        _hold_orphaned(krnx, int(kwargs.get("robot", 0)), result)
+                        return
+                    relay(("done", result))
+                else:
+                    relay(("ok", getattr(krnx, name)(*args, **kwargs)))
+            except Exception as exc:  # sent to the parent, raised there
+                relay(("error", exc))
+    finally:
+        with contextlib.suppress(Exception):
+            krnx.close()
+
+
+def _hold_orphaned(krnx: KrnxApi, robot: int, result: StreamResult) -> None:
+    """The parent died mid-stream: nobody will hold the program, so hold it here."""
+    log.error("kawasaki.rt.parent_died", samples_sent=result.samples_sent,
+              action="stream stopped, robot program held")
+    try:
+        krnx.hold(robot)
+    except KrnxError as exc:
+        log.error("kawasaki.rt.hold_failed", error=str(exc))
 
 
 class ProcessKrnx(KrnxApi):
@@ -64,6 +118,7 @@ class ProcessKrnx(KrnxApi):
         self.timeout = timeout
         self._context = mp.get_context("spawn")
         self._conn: Connection | None = None
+        self._lifeline: Connection | None = None  # write end; closing it stops the child
         self._process: mp.process.BaseProcess | None = None
         self._stop = self._context.Event()
         self._lock = threading.Lock()
@@ -81,12 +136,14 @@ class ProcessKrnx(KrnxApi):
             if not start:
                 raise KrnxError("krnx", KrnxCode.E_RT_NOTCONNECT, "not open: call open() first")
             parent, child = self._context.Pipe()
+            lifeline_read, lifeline_write = self._context.Pipe(duplex=False)
             self._process = self._context.Process(
-                target=_child, args=(self.factory, child, self._stop), name="kawasaki-rt",
-                daemon=True)
+                target=_child, args=(self.factory, child, self._stop, lifeline_read),
+                name="kawasaki-rt", daemon=True)
             self._process.start()
             child.close()
-            self._conn = parent
+            lifeline_read.close()
+            self._conn, self._lifeline = parent, lifeline_write
         assert self._conn is not None
         return self._conn
 
@@ -113,6 +170,9 @@ class ProcessKrnx(KrnxApi):
         if self._conn is not None:
             self._conn.close()
             self._conn = None
+        if self._lifeline is not None:
+            self._lifeline.close()
+            self._lifeline = None
 
     def _call(self, name: str, *args: Any, timeout: float | None = None) -> Any:
         with self._lock:
