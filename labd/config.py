@@ -12,7 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from drivers.ids.config import CameraConfig, Roi, SyntheticConfig
@@ -46,13 +46,21 @@ def _env_dir(variable: str, fallback: str) -> Path:
 
 
 class PathsConfig(BaseModel):
-    """Where labd keeps its journal (`state_dir/labd.db`) and its MCAP files (`data_dir`)."""
+    """Where labd keeps its journal (`state_dir/labd.db`) and its MCAP files (`data_dir`).
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    Relative paths are resolved against the working directory when the config is loaded, so
+    every path labd records (a trial's `file_path`, say) is absolute."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
 
     state_dir: Path = Field(default_factory=lambda: _env_dir("STATE_DIRECTORY", "state"))
     data_dir: Path = Field(
         default_factory=lambda: _env_dir("STATE_DIRECTORY", "state") / "data")
+
+    @field_validator("state_dir", "data_dir")
+    @classmethod
+    def _absolute(cls, path: Path) -> Path:
+        return path.expanduser().resolve()
 
 
 class RobotSection(BaseModel):

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import JsonValue
-from scipy.optimize import root
 
 from plans.profiles import rebuild
 from plans.recipe import DEFAULT_LIMITS, Limits, Recipe
@@ -212,6 +211,10 @@ def _solve_insensitive(name: str, guess: Shaper, omega: float, zeta: float, vtol
             value, slope = _v_and_slope(a, t, w, zeta)
             out += [value - vtol, slope]
         return np.asarray(out)
+
+    # Imported here: scipy.optimize takes a quarter of a second to import, and every labd
+    # command imports this module (through the scheduler) without designing a shaper.
+    from scipy.optimize import root
 
     solution = root(equations, x0, method="hybr", options={"xtol": 1e-13})
     a, t, _, _ = unpack(solution.x)

@@ -332,7 +332,7 @@ server_key = "{keys.public('server')}"
 secret_key = "{keys.secret('bob')}"
 """)
     capsys.readouterr()
-    assert labd(["--config", str(config), "status"]) == 0
+    assert labd(["--config", str(config), "status", "--json"]) == 0
     printed = capsys.readouterr().out  # the server thread's log lines are in it too
     status = json.loads(printed[printed.index('{\n  "run"'):])
     assert status["run"] == {"state": "idle"}

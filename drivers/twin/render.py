@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtr
 
 FloatArray = NDArray[np.float64]
 
@@ -225,6 +224,8 @@ def _transmission(spec: RenderSpec, truth: GroundTruth) -> FloatArray:
     # pixel's own box (the 1/12 term), so the drawn profile is symmetric about the true line.
     sigma = math.sqrt((spec.blur_px**2 + 1.0 / 12.0) * (1.0 + m * m))
     depth = y - edge
+    from scipy.special import ndtr  # here: the daemon's config imports this package
+
     air = ndtr(-depth / sigma)
     liquid_level = spec.dark_dn / spec.bright_dn if spec.bright_dn > 0 else 0.0
     liquid = np.full_like(air, liquid_level)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,7 @@ from typing import Any
 import zmq
 import zmq.asyncio
 from pydantic import JsonValue
+from zmq.utils.monitor import recv_monitor_message
 
 from labd.api.curve import ClientKeys
 from labd.api.protocol import dumps
@@ -95,22 +97,55 @@ def _not_connected(method: str, connect_ms: int, endpoint: str) -> TimeoutError:
                         f" {endpoint} (is labd running there, and does it accept this key?)")
 
 
+class NothingListensError(TimeoutError):
+    """The connection was refused: no daemon listens at the endpoint. A TimeoutError, like the
+    other "no daemon" outcome, so callers that wait for a daemon to come up catch both."""
+
+
+def _connection_refused(monitor: zmq.Socket, connect_ms: int) -> bool:
+    """Whether the socket's first connection attempt was refused, from its monitor events.
+
+    A refusal (nothing listens on the port, no ipc socket file) is reported within
+    milliseconds; a host that does not answer at all reports nothing, and the send's own
+    `connect_ms` wait covers it."""
+    deadline = time.monotonic() + connect_ms / 1000
+    while (left_ms := round((deadline - time.monotonic()) * 1000)) > 0 and monitor.poll(left_ms):
+        event = recv_monitor_message(monitor)["event"]
+        if event == zmq.EVENT_CONNECT_RETRIED:
+            return True
+        if event in (zmq.EVENT_CONNECTED, zmq.EVENT_HANDSHAKE_SUCCEEDED):
+            return False
+    return False
+
+
 class Client:
     """Blocking client; `timeout_s` bounds the wait for each reply (TimeoutError after it) and
-    `connect_timeout_s` (default: the same) the wait for a connection; `keys` for CURVE."""
+    `connect_timeout_s` (default: the same) the wait for a connection; `keys` for CURVE.
+
+    With `fail_if_refused`, the first call raises `NothingListensError` as soon as the
+    connection is refused, instead of waiting `connect_timeout_s` for a daemon to appear: what
+    a command line wants, and not what a program waiting for the daemon to start wants."""
 
     def __init__(self, endpoint: str = DEFAULT_ENDPOINT, *, timeout_s: float = 10.0,
                  connect_timeout_s: float | None = None, context: zmq.Context | None = None,
-                 keys: ClientKeys | None = None) -> None:
+                 keys: ClientKeys | None = None, fail_if_refused: bool = False) -> None:
         self._timeout_ms = round(timeout_s * 1000)
         self._connect_ms = round((connect_timeout_s or timeout_s) * 1000)
         self._endpoint = endpoint
         self._socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
+        # The monitor must exist before connect() to see the first attempt.
+        self._monitor = self._socket.get_monitor_socket() if fail_if_refused else None
         _connect_dealer(self._socket, endpoint, self._connect_ms, keys)
         self._calls = _Calls()
 
     def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
         """Call `method`; returns its result or raises `RemoteError`."""
+        if self._monitor is not None:
+            refused = _connection_refused(self._monitor, self._connect_ms)
+            self._stop_monitoring()
+            if refused:
+                raise NothingListensError(f"nothing listens at {self._endpoint}: is labd running"
+                                          f" there? (labd status; systemctl status labd)")
         request_id, frames = self._calls.request(method, params)
         try:
             self._socket.send_multipart(frames)
@@ -127,7 +162,14 @@ class Client:
         """`queue.add` with models; see `add_params`. Returns {campaign_id, item_ids}."""
         return self.call("queue.add", add_params(**kwargs))
 
+    def _stop_monitoring(self) -> None:
+        if self._monitor is not None:
+            self._socket.disable_monitor()
+            self._monitor.close()
+            self._monitor = None
+
     def close(self) -> None:
+        self._stop_monitoring()
         self._socket.close()
 
     def __enter__(self) -> Client:

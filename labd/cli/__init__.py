@@ -1,14 +1,22 @@
-"""The `labd` command: one entry point whose sub-commands live in sibling modules."""
+"""The `labd` command: one entry point whose sub-commands live in sibling modules.
+
+`main` turns what a command raises into one line on stderr and an exit code (`labd.cli.exits`),
+so no operator sees a traceback for a refusal, a missing file or a daemon that is not there.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from pydantic import ValidationError
 
 from labd import __version__
+from labd.api.client import RemoteError
+from labd.api.protocol import summarise
 from labd.cli import (
     calibrate,
     client,
@@ -18,17 +26,35 @@ from labd.cli import (
     keys,
     model,
     plan,
+    recipes,
     results,
     service,
     vision,
+    watch,
 )
+from labd.cli.exits import EPILOG, ExitCode
+from labd.cli.parser import LabdParser
 
-COMMAND_GROUPS = (service, demo, client, keys, model, plan, vision, calibrate, emulator, dataset,
-                  results)
+# One per line, in the order `labd --help` lists them (a new group is a one-line change).
+COMMAND_GROUPS = (
+    service,
+    demo,
+    client,
+    watch,
+    recipes,
+    results,
+    dataset,
+    keys,
+    model,
+    plan,
+    vision,
+    calibrate,
+    emulator,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="labd", description=__doc__)
+    parser = LabdParser(prog="labd", description=__doc__.splitlines()[0], epilog=EPILOG)
     parser.add_argument("--version", action="version", version=f"labd {__version__}")
     parser.add_argument("--config", metavar="FILE",
                         help="config TOML (default: $LABD_CONFIG, /etc/labd/labd.toml, built-in)")
@@ -44,11 +70,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = argv  # recorded by commands that write provenance (dataset files)
     try:
         return int(args.handler(args) or 0)
+    except BrokenPipeError:
+        # The reader left (`labd history | head`): say nothing, and send what Python still
+        # flushes at exit to /dev/null instead of into a second "Broken pipe" error.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return ExitCode.BROKEN_PIPE
+    except KeyboardInterrupt:
+        print(file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except RemoteError as exc:
+        print(f"labd: refused: {exc}", file=sys.stderr)
+        return ExitCode.FAILED
+    except TimeoutError as exc:
+        print(f"labd: {exc}", file=sys.stderr)
+        return ExitCode.NO_DAEMON
+    except FileNotFoundError as exc:
+        print(f"labd: no such file: {_resolved(exc.filename)}", file=sys.stderr)
     except ValidationError as exc:
-        print(f"labd: invalid input: {exc}", file=sys.stderr)
+        print(f"labd: invalid input: {summarise(exc)}", file=sys.stderr)
     except (ValueError, OSError) as exc:
         print(f"labd: {exc}", file=sys.stderr)
-    return 2
+    return ExitCode.USAGE
+
+
+def _resolved(filename: object) -> str:
+    return str(Path(os.fsdecode(filename)).resolve()) if filename is not None else "?"
 
 
 if __name__ == "__main__":

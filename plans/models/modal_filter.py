@@ -19,7 +19,6 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import block_diag, expm
 
 FloatArray = NDArray[np.float64]
 
@@ -42,6 +41,10 @@ def foh_matrices(omega: float, zeta: float, dt: float) -> tuple[FloatArray, Floa
     augmented[:2, :2] = a_cont * dt
     augmented[:2, 2] = b_cont * dt
     augmented[2, 3] = 1.0
+    # Imported here: scipy.linalg takes a third of a second to import, and commands that only
+    # talk to the daemon (labd status, …) import the model without simulating it.
+    from scipy.linalg import expm
+
     m = expm(augmented)
     phi, gamma_step, gamma_ramp = m[:2, :2], m[:2, 2], m[:2, 3]
     return phi, gamma_step - gamma_ramp, gamma_ramp
@@ -70,6 +73,8 @@ class ModalFilter:
         self.gain = np.asarray(gain, dtype=np.float64)
         self.dt = float(dt)
         parts = [foh_matrices(w, z, self.dt) for w, z in zip(self.omega, self.zeta, strict=True)]
+        from scipy.linalg import block_diag  # see foh_matrices
+
         self.phi: FloatArray = block_diag(*(p for p, _, _ in parts))
         self.g1: FloatArray = np.concatenate([g for _, _, g in parts])
         self.g_hat: FloatArray = self.phi @ self.g1 + np.concatenate([g for _, g, _ in parts])

@@ -11,7 +11,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.interpolate import make_interp_spline
 
 from plans.profiles.grid import (
     FloatArray,
@@ -45,6 +44,10 @@ def spline(distance: float, duration: float, waypoints: Sequence[Sequence[float]
     if not all(math.isfinite(sigma) for _, sigma in points):
         raise ValueError("waypoint positions σ must be finite")
     sigmas = [0.0] + [sigma for _, sigma in points] + [1.0]
+    # Imported here: scipy.interpolate takes a third of a second to import, and every labd
+    # command imports this module (through plans.profiles) without needing it.
+    from scipy.interpolate import make_interp_spline
+
     curve = make_interp_spline(np.asarray(taus) * duration, np.asarray(sigmas) * distance,
                                k=5, bc_type=(_REST, _REST))
     a = curve.derivative(2)(sample_times(n, limits.dt))

@@ -12,7 +12,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy.optimize import brentq
 
 from plans.profiles.grid import (
     FloatArray,
@@ -121,6 +120,7 @@ def _peak_for_fraction(d: float, duration: float, t_acc: float, j: float,
         # this one covers the distance to rounding, and the closure removes the rest.
         return upper
     # A zero peak covers nothing (and would make zero-length ramps), so it is the bracket's end.
+    from scipy.optimize import brentq  # here, not at the top: see splines.spline
     return brentq(lambda p: (reach(p) if p > 0 else 0.0) - d, 0.0, upper, xtol=1e-15,
                   rtol=1e-15)
 
@@ -138,6 +138,7 @@ def _fraction_for_peak(d: float, duration: float, peak: float, t_ramp: float,
     if reach(low) > d:
         raise ValueError(f"{d:g} m in {duration:g} s is too short to reach a_max = {peak:g} "
                          f"m/s² with {t_ramp:g} s ramps; give an accel_fraction instead")
+    from scipy.optimize import brentq  # here, not at the top: see splines.spline
     return brentq(lambda ta: reach(ta) - d, low, top, xtol=1e-15, rtol=1e-15)
 
 

@@ -10,7 +10,6 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm
 
 FloatArray = NDArray[np.float64]
 
@@ -27,6 +26,10 @@ class Servo:
         augmented = np.zeros((3, 3))
         augmented[:2, :2] = system
         augmented[1, 2] = omega**2
+        # Imported here: the daemon's config imports this package, and `labd status` should not
+        # pay the third of a second scipy.linalg takes to import.
+        from scipy.linalg import expm
+
         discrete = expm(augmented * dt)
         self._a = discrete[:2, :2]
         self._b = discrete[:2, 2]
