@@ -85,7 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"labd: {exc}", file=sys.stderr)
         return ExitCode.NO_DAEMON
     except FileNotFoundError as exc:
-        print(f"labd: no such file: {_resolved(exc.filename)}", file=sys.stderr)
+        # The OS's own error names the path as given; say which file that was from here.
+        what = exc if exc.filename is None else f"no such file: {_resolved(exc.filename)}"
+        print(f"labd: {what}", file=sys.stderr)
     except ValidationError as exc:
         print(f"labd: invalid input: {summarise(exc)}", file=sys.stderr)
     except (ValueError, OSError) as exc:
@@ -93,8 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return ExitCode.USAGE
 
 
-def _resolved(filename: object) -> str:
-    return str(Path(os.fsdecode(filename)).resolve()) if filename is not None else "?"
+def _resolved(filename: str | bytes) -> str:
+    return str(Path(os.fsdecode(filename)).resolve())
 
 
 if __name__ == "__main__":
