@@ -9,7 +9,8 @@ STAMP := $(VENV)/.installed
 
 # The MQTT tests start a real mosquitto broker; it is installed here if absent (root, as in CI).
 # The service tests check the unit with systemd-analyze, installed likewise. The KRNX tests
-# compile a fake libkrnx and a layout probe against the vendor's krnx.h with gcc, likewise.
+# compile a fake libkrnx and a layout probe against the vendor's krnx.h with gcc, likewise. The
+# Optuna test starts a real PostgreSQL server (Debian's package, binaries in /usr/lib/postgresql).
 $(STAMP): pyproject.toml
 	@command -v cc >/dev/null || command -v gcc >/dev/null || \
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc libc6-dev >/dev/null)
@@ -17,9 +18,11 @@ $(STAMP): pyproject.toml
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mosquitto >/dev/null)
 	@command -v systemd-analyze >/dev/null || \
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null)
+	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null)
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,train]'
 	touch $@
 
 demo: $(STAMP)

@@ -1,4 +1,8 @@
-"""`labd model …`: the analytical sloshing model's modal table and simulations of recipes."""
+"""`labd model …`: the analytical sloshing model's modal table and simulations of recipes, and the
+learned models' training, tuning and evaluation (seed §2.3).
+
+`train` and `tune` need the `train` extra (torch, optuna); they import `plans.learning` only when
+run, so the rest of labd works without it. `evaluate` needs only onnxruntime and h5py."""
 
 from __future__ import annotations
 
@@ -28,12 +32,147 @@ def register(commands: argparse._SubParsersAction) -> None:
     _tank_options(simulate)
     simulate.set_defaults(handler=simulate_command)
 
+    train = sub.add_parser("train", help="train a learned model on a dataset (train extra)")
+    _learning_options(train)
+    train.add_argument("-o", "--output", type=Path, required=True,
+                       help="folder for checkpoint.pt and model.onnx")
+    train.add_argument("--name", help="model name in its card (default: architecture-datahash)")
+    train.add_argument("--epochs", type=int, default=100, help="most epochs (default 100)")
+    train.add_argument("--patience", type=int, default=10,
+                       help="stop after this many epochs without a better validation RMSE")
+    train.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    train.add_argument("--cell", choices=("lstm", "gru"), default="gru")
+    train.add_argument("--hidden", type=int, default=32, help="hidden units per layer")
+    train.add_argument("--layers", type=int, default=1)
+    train.add_argument("--dropout", type=float, default=0.0)
+    train.add_argument("--lr", type=float, default=3e-3, help="Adam learning rate")
+    train.add_argument("--batch-size", type=int, default=32)
+    train.add_argument("--scaling-weight", type=float, default=1e-2,
+                       help="pull of the tuning scalings towards nominal")
+    train.add_argument("--magnitude-weight", type=float, default=1e-2,
+                       help="penalty on the residual's size")
+    train.add_argument("--roughness-weight", type=float, default=1e-1,
+                       help="penalty on the residual's change per step")
+    train.set_defaults(handler=train_command)
+
+    tune = sub.add_parser("tune", help="search hyperparameters with Optuna (train extra)")
+    _learning_options(tune)
+    tune.add_argument("-o", "--output", type=Path, required=True,
+                      help="folder for the trials' models (and the default SQLite study)")
+    tune.add_argument("--trials", type=int, required=True, help="trials this worker runs")
+    tune.add_argument("--storage", help="Optuna storage URL, e.g. postgresql://user@host/db "
+                      "(default: sqlite in the output folder)")
+    tune.add_argument("--study", default="labd", help="study name (default labd)")
+    tune.add_argument("--epochs", type=int, default=30, help="most epochs per trial")
+    tune.add_argument("--patience", type=int, default=5)
+    tune.set_defaults(handler=tune_command)
+
+    evaluate = sub.add_parser("evaluate", help="seed Table 1 for learned models on a dataset")
+    evaluate.add_argument("models", type=Path, nargs="+", metavar="MODEL", help="model .onnx")
+    evaluate.add_argument("--data", type=Path, required=True, help="dataset (.h5)")
+    evaluate.add_argument("--split", choices=("train", "validation", "all"), default="all")
+    evaluate.add_argument("--csv", type=Path, help="write per-trial RMSE and P2P (seed Fig. 4)")
+    evaluate.set_defaults(handler=evaluate_command)
+
 
 def _tank_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--length", type=float, help="tank length L along the motion (m)")
     parser.add_argument("--width", type=float, help="tank width ℓ (m)")
     parser.add_argument("--fill-height", type=float, help="fill height h (m)")
     parser.add_argument("--modes", type=int, help="number of modes")
+
+
+def _learning_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--arch", choices=("tuning", "residual", "blackbox"), required=True,
+                        help="parameter tuning, residual correction or black box")
+    parser.add_argument("--data", type=Path, required=True, help="dataset (.h5, labd.dataset/1)")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--seed", type=int, default=0, help="seed of weights and shuffling")
+    parser.add_argument("--decimation", type=int, default=5,
+                        help="controller samples per network step (default 5: 20 ms)")
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _prepare_torch(args: argparse.Namespace) -> str:
+    import torch  # the train extra, only for these commands
+
+    from plans.learning.train import resolve_device
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    return resolve_device(args.device)
+
+
+def train_command(args: argparse.Namespace) -> int:
+    device = _prepare_torch(args)
+    from plans.learning.dataset import load_dataset
+    from plans.learning.networks import Hyperparameters
+    from plans.learning.pipeline import fit
+    from plans.learning.train import TrainSettings
+
+    hyper = Hyperparameters(cell=args.cell, hidden=args.hidden, layers=args.layers,
+                            dropout=args.dropout, learning_rate=args.lr,
+                            batch_size=args.batch_size, decimation=args.decimation,
+                            scaling_weight=args.scaling_weight,
+                            magnitude_weight=args.magnitude_weight,
+                            roughness_weight=args.roughness_weight)
+    settings = TrainSettings(args.arch, hyper, max_epochs=args.epochs, patience=args.patience,
+                             seed=args.seed, device=device, progress=not args.quiet)
+    fitted = fit(settings, load_dataset(args.data), args.output, name=args.name,
+                 resume=args.resume)
+    result = fitted.result
+    print(json.dumps({"model": str(fitted.path), "best_epoch": result.best_epoch,
+                      "epochs_run": len(result.history), "stopped_early": result.stopped_early,
+                      "metrics": fitted.card.metrics}, indent=2))
+    return 0
+
+
+def tune_command(args: argparse.Namespace) -> int:
+    device = _prepare_torch(args)
+    from plans.learning.dataset import load_dataset
+    from plans.learning.tune import TuneSettings, default_storage, tune
+
+    args.output.mkdir(parents=True, exist_ok=True)
+    settings = TuneSettings(args.arch, trials=args.trials,
+                            storage=args.storage or default_storage(args.output),
+                            study=args.study, max_epochs=args.epochs, patience=args.patience,
+                            decimation=args.decimation, seed=args.seed, device=device,
+                            progress=not args.quiet)
+    study = tune(settings, load_dataset(args.data), args.output)
+    complete = [t for t in study.trials if t.value is not None]
+    summary: dict[str, object] = {"study": args.study, "trials": len(study.trials),
+                                  "complete": len(complete)}
+    if complete:
+        best = study.best_trial
+        summary |= {"best_trial": best.number, "best_validation_rmse_m": best.value,
+                    "best_params": best.params, "best_model": best.user_attrs.get("model")}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def evaluate_command(args: argparse.Namespace) -> int:
+    from plans.learning.dataset import load_dataset
+    from plans.learning.evaluate import (
+        format_tables,
+        table,
+        trial_figures,
+        write_trial_csv,
+    )
+    from plans.models.learned import LearnedModel
+
+    data = load_dataset(args.data)
+    indices = data.indices(None if args.split == "all" else args.split)
+    acc = data.acc[indices]
+    per_model = [("analytic", trial_figures(data, indices, data.eta_model[indices]))]
+    for path in args.models:
+        model = LearnedModel.load(path, tank=data.tank, fluid=data.fluid, dt=data.dt)
+        per_model.append((model.name, trial_figures(data, indices, model.simulate(acc, data.dt))))
+    print(f"{data.path.name}: {indices.size} trials ({args.split})")
+    print(format_tables({name: table(figures) for name, figures in per_model}))
+    if args.csv is not None:
+        write_trial_csv(args.csv, data, indices, per_model)
+    return 0
 
 
 def model_from_args(args: argparse.Namespace) -> MSDModel:

@@ -1,0 +1,193 @@
+"""Training one learned model on a dataset's train split, early-stopped on its validation split.
+
+The loss is the seed's Eq. 12, the mean squared error between predicted and measured η over the
+valid samples (η in units of `networks.eta_scale`, so it is of order one), plus the architecture's
+regularisation. Every epoch ends with a checkpoint; a run resumed from it replays the same batches
+(the shuffle is seeded per epoch, and torch's RNG state is saved), so it continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from plans.learning.dataset import Dataset
+from plans.learning.networks import Hyperparameters, SloshNet, eta_scale, predict, regularisation
+from plans.models.learned import Architecture
+
+CHECKPOINT = "checkpoint.pt"
+
+EpochCallback = Callable[[int, float], None]
+"""Called after each epoch with (epoch, validation RMSE in m); it may raise to stop the run
+(Optuna's pruning does)."""
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """One training run: architecture, hyperparameters, stopping rule, seed and device."""
+
+    architecture: Architecture
+    hyper: Hyperparameters = field(default_factory=Hyperparameters)
+    max_epochs: int = 100
+    patience: int = 10
+    seed: int = 0
+    device: str = "cpu"
+    progress: bool = True
+
+
+@dataclass
+class TrainResult:
+    """The best network (by validation RMSE) and the per-epoch history."""
+
+    net: SloshNet
+    best_epoch: int
+    best_validation_rmse_m: float
+    history: list[dict[str, float]]
+    stopped_early: bool
+
+
+def resolve_device(choice: str) -> str:
+    """`auto` → cuda when torch sees a GPU, else cpu; `cuda` without one is an error."""
+    if choice == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if choice == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: torch sees no CUDA device")
+    if choice not in ("cpu", "cuda"):
+        raise ValueError(f"device must be auto, cpu or cuda, got {choice!r}")
+    return choice
+
+
+class _Split:
+    """One split's tensors on the device: acceleration (m/s²), η and mask."""
+
+    def __init__(self, data: Dataset, indices: np.ndarray, device: str) -> None:
+        if indices.size == 0:
+            raise ValueError(f"{data.path}: the split to train or validate on is empty")
+        self.indices = indices
+        self.acc = torch.as_tensor(data.acc[indices], device=device)
+        self.eta = torch.as_tensor(data.eta[indices], device=device)
+        valid = np.arange(data.acc.shape[1])[None, :] < data.n_valid[indices, None]
+        self.mask = torch.as_tensor(data.mask[indices] & valid, device=device)
+
+
+def _masked_mse(predicted: torch.Tensor, measured: torch.Tensor,
+                mask: torch.Tensor) -> torch.Tensor:
+    weights = mask.to(predicted.dtype)
+    return ((predicted - measured) ** 2 * weights).sum() / weights.sum().clamp(min=1.0)
+
+
+def evaluate_rmse(net: SloshNet, data: Dataset, split: _Split, batch_size: int) -> float:
+    """RMSE (m) over every valid sample of `split`, the network in eval mode."""
+    net.eval()
+    squared, count = 0.0, 0.0
+    with torch.no_grad():
+        for start in range(0, split.acc.shape[0], batch_size):
+            rows = slice(start, start + batch_size)
+            eta = predict(net, data.model, split.acc[rows], data.dt)["eta"]
+            weights = split.mask[rows].to(eta.dtype)
+            squared += float(((eta - split.eta[rows]) ** 2 * weights).sum())
+            count += float(weights.sum())
+    return math.sqrt(squared / max(count, 1.0))
+
+
+def build_net(settings: TrainSettings, data: Dataset) -> SloshNet:
+    torch.manual_seed(settings.seed)
+    net = SloshNet(settings.architecture, settings.hyper, eta_scale(data.model))
+    return net.to(settings.device)
+
+
+def _identity(settings: TrainSettings, data: Dataset) -> dict[str, Any]:
+    return {"architecture": settings.architecture, "hyper": settings.hyper.model_dump(),
+            "seed": settings.seed, "dataset_sha256": data.sha256}
+
+
+def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool = False,
+          on_epoch: EpochCallback | None = None) -> TrainResult:
+    """Train until `max_epochs` or `patience` epochs without a better validation RMSE.
+
+    A checkpoint is written to `out_dir/checkpoint.pt` after every epoch. With `resume`, training
+    continues from it (refused if it was made with other settings or data).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    h = settings.hyper
+    train_split = _Split(data, data.indices("train"), settings.device)
+    validation = _Split(data, data.indices("validation"), settings.device)
+    net = build_net(settings, data)
+    optimiser = torch.optim.Adam(net.parameters(), lr=h.learning_rate)
+    scale = float(net.eta_scale)
+    history: list[dict[str, float]] = []
+    best = {"rmse": math.inf, "epoch": -1, "state": _state_copy(net)}
+    bad_epochs = 0
+    start_epoch = 0
+    checkpoint_path = out_dir / CHECKPOINT
+    if resume:
+        checkpoint = torch.load(checkpoint_path, map_location=settings.device, weights_only=False)
+        if checkpoint["identity"] != _identity(settings, data):
+            raise ValueError(f"{checkpoint_path}: made with other settings or data; checkpoint "
+                             f"{checkpoint['identity']}, now {_identity(settings, data)}")
+        net.load_state_dict(checkpoint["net"])
+        optimiser.load_state_dict(checkpoint["optimiser"])
+        torch.set_rng_state(checkpoint["torch_rng"])
+        history, best, bad_epochs = checkpoint["history"], checkpoint["best"], checkpoint["bad"]
+        start_epoch = len(history)
+
+    n_train = train_split.acc.shape[0]
+    stopped_early = bad_epochs >= settings.patience
+    for epoch in range(start_epoch, settings.max_epochs):
+        if stopped_early:
+            break
+        net.train()
+        order = np.random.default_rng([settings.seed, epoch]).permutation(n_train)
+        batches = [order[i:i + h.batch_size] for i in range(0, n_train, h.batch_size)]
+        bar = tqdm(batches, desc=f"epoch {epoch + 1}/{settings.max_epochs}", unit="batch",
+                   leave=False, disable=not settings.progress)
+        data_loss_sum, reg_sum = 0.0, 0.0
+        for rows in bar:
+            index = torch.as_tensor(rows, device=settings.device)
+            outputs = predict(net, data.model, train_split.acc[index], data.dt)
+            data_loss = _masked_mse(outputs["eta"] / scale, train_split.eta[index] / scale,
+                                    train_split.mask[index])
+            reg = regularisation(net, outputs, h)
+            optimiser.zero_grad()
+            (data_loss + reg).backward()
+            optimiser.step()
+            data_loss_sum += data_loss.item() * len(rows)
+            reg_sum += reg.item() * len(rows)
+            bar.set_postfix(eq12=f"{data_loss.item():.4f}", reg=f"{reg.item():.4f}")
+        val_rmse = evaluate_rmse(net, data, validation, max(h.batch_size, 64))
+        record = {"epoch": epoch + 1, "train_loss": data_loss_sum / n_train,
+                  "train_regularisation": reg_sum / n_train, "validation_rmse_m": val_rmse}
+        history.append(record)
+        if val_rmse < best["rmse"]:
+            best = {"rmse": val_rmse, "epoch": epoch + 1, "state": _state_copy(net)}
+            bad_epochs = 0
+        else:
+            bad_epochs += 1
+        stopped_early = bad_epochs >= settings.patience
+        if settings.progress:
+            tqdm.write(f"epoch {epoch + 1}: Eq.12 loss {record['train_loss']:.5f}, "
+                       f"regularisation {record['train_regularisation']:.5f}, "
+                       f"validation RMSE {val_rmse * 1e3:.4f} mm"
+                       + (" (best)" if best["epoch"] == epoch + 1 else ""))
+        torch.save({"identity": _identity(settings, data), "net": net.state_dict(),
+                    "optimiser": optimiser.state_dict(), "torch_rng": torch.get_rng_state(),
+                    "history": history, "best": best, "bad": bad_epochs}, checkpoint_path)
+        if on_epoch is not None:
+            on_epoch(epoch + 1, val_rmse)
+
+    net.load_state_dict(best["state"])
+    net.eval()
+    return TrainResult(net=net, best_epoch=int(best["epoch"]),
+                       best_validation_rmse_m=float(best["rmse"]), history=history,
+                       stopped_early=stopped_early)
+
+
+def _state_copy(net: SloshNet) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in net.state_dict().items()}
