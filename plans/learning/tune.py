@@ -8,10 +8,15 @@ mode: each worker asks the database for the next trial). Each trial trains in it
 
 from __future__ import annotations
 
+import os
+import random
+import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import optuna
+import sqlalchemy.exc
 
 from plans.learning.dataset import Dataset
 from plans.learning.networks import Hyperparameters
@@ -41,6 +46,24 @@ def default_storage(out_dir: Path) -> str:
     return f"sqlite:///{(out_dir / 'optuna.db').resolve()}"
 
 
+def _open_study(settings: TuneSettings, attempts: int = 5) -> optuna.Study:
+    """Create the study or join it. Workers started at once on an empty database race to create
+    Optuna's tables and the study; the losers see a constraint error, and simply join."""
+    for attempt in range(attempts):
+        try:
+            return optuna.create_study(
+                study_name=settings.study, storage=settings.storage, direction="minimize",
+                load_if_exists=True,
+                sampler=optuna.samplers.TPESampler(seed=settings.seed),
+                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2),
+            )
+        except (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.ProgrammingError):
+            if attempt == attempts - 1:
+                raise
+            time.sleep(random.uniform(0.2, 1.0))
+    raise AssertionError("unreachable")
+
+
 def suggest(trial: optuna.Trial, architecture: Architecture, decimation: int) -> Hyperparameters:
     """One point of the search space."""
     layers = trial.suggest_int("layers", 1, 3)
@@ -66,14 +89,10 @@ def suggest(trial: optuna.Trial, architecture: Architecture, decimation: int) ->
 def tune(settings: TuneSettings, data: Dataset, out_dir: Path) -> optuna.Study:
     """Run this worker's trials on the (possibly shared) study; each trial's model goes to
     `out_dir/trial-<number>/model.onnx`. The objective is the best validation RMSE (m)."""
-    study = optuna.create_study(
-        study_name=settings.study, storage=settings.storage, direction="minimize",
-        load_if_exists=True,
-        sampler=optuna.samplers.TPESampler(seed=settings.seed),
-        pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2),
-    )
+    study = _open_study(settings)
 
     def objective(trial: optuna.Trial) -> float:
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         hyper = suggest(trial, settings.architecture, settings.decimation)
 
         def report(epoch: int, validation_rmse: float) -> None:
