@@ -118,9 +118,12 @@ of wave height in 400 rows; small enough to keep the demo light on a 2-core mach
 SIM_VISION = VisionConfig(
     pixel_size_m=1e-4,
     subpixel=SubpixelTuning(band_half_height=48),
-    quality=QualityLimits(max_abs_slope=1.0))
+    quality=QualityLimits(max_abs_slope=1.0, max_slope_stderr=1e-4))
 """Vision for the simulation's camera: a 48-row tracking band follows the fastest wall motion
-(≈ 20 px per frame at 0.1 mm/px) and slopes up to 1 (η = ±30 mm) are credible."""
+(≈ 20 px per frame at 0.1 mm/px) and slopes up to 1 (η = ±30 mm) are credible. The flask spans
+600 columns, not the lab's 1,900, and a line's slope error grows as width^-1.5, so the trusted
+slope error is 1e-4 (η ± 3 µm), not the lab's 5e-5: the seed's classic pipeline, whose edges are
+whole pixels, measures 7e-5 here."""
 
 
 SIM_BUFFER_DEPTH = 8

@@ -23,6 +23,7 @@ from labd.cli import (
     dataset,
     demo,
     emulator,
+    export,
     keys,
     model,
     plan,
@@ -49,6 +50,7 @@ COMMAND_GROUPS = (
     plan,
     vision,
     calibrate,
+    export,
     emulator,
 )
 

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from labd.config import load_settings
-from labd.vision import FrameError, Roi, SurfaceExtractor, VisionConfig
+from labd.vision import FrameError, Roi, SurfaceExtractor
 
 
 def roi_argument(text: str) -> Roi:
@@ -29,14 +29,17 @@ def register(commands: argparse._SubParsersAction) -> None:
         "extract", help="print the fitted surface of each image as one JSON line",
         description="Exit status: 0 when every image gave a trusted fit, 1 otherwise.")
     extract.add_argument("images", nargs="+", type=Path, help="Mono8 images (PNG, TIFF, …)")
-    extract.add_argument("--method", choices=("classic", "subpixel"), default="subpixel",
-                         help="classic: the seed's pipeline; subpixel (default): the robust one")
+    extract.add_argument("--method", choices=("classic", "subpixel"),
+                         help="classic: the seed's pipeline; subpixel: the robust one"
+                              " (default: the config's vision.method)")
     extract.add_argument("--tank-length", type=float, metavar="M",
                          help="tank length L (m) for η = slope·L/2 (default: the config's tank)")
     extract.add_argument("--roi", type=roi_argument, metavar="X,Y,W,H",
-                         help="measured region in pixels (default: the whole image)")
-    extract.add_argument("--axis-sign", type=int, choices=(1, -1), default=1,
-                         help="+1 when the flask axis s grows with the image column")
+                         help="measured region in pixels (default: the config's vision.roi,"
+                              " else the whole image)")
+    extract.add_argument("--axis-sign", type=int, choices=(1, -1),
+                         help="+1 when the flask axis s grows with the image column"
+                              " (default: the config's vision.axis_sign)")
     extract.add_argument("--calibration", type=Path, metavar="FILE",
                          help="calibration JSON from `labd calibrate camera` (undistorts points)")
     extract.set_defaults(handler=extract_command)
@@ -54,11 +57,14 @@ def read_mono8(path: Path) -> NDArray[np.uint8]:
 
 
 def extract_command(args: argparse.Namespace) -> int:
-    tank_length = args.tank_length
-    if tank_length is None:
-        tank_length = load_settings(args.config).tank.length
-    config = VisionConfig(method=args.method, roi=args.roi, axis_sign=args.axis_sign,
-                          calibration_file=args.calibration)
+    settings = load_settings(args.config)
+    tank_length = args.tank_length if args.tank_length is not None else settings.tank.length
+    # The station's own vision settings (the daemon measures its frames with them), with what
+    # the command line changes.
+    overrides = {key: value for key, value in (
+        ("method", args.method), ("roi", args.roi), ("axis_sign", args.axis_sign),
+        ("calibration_file", args.calibration)) if value is not None}
+    config = settings.vision.model_copy(update=overrides)
     extractor = SurfaceExtractor(config, tank_length=tank_length)
     all_ok = True
     for path in args.images:

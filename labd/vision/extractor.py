@@ -84,9 +84,8 @@ class SurfaceExtractor:
             self._track = None
             return rejected(method, problem)
         if method == "classic":
-            x, y = classic_edge_points(roi[:, margin:width - margin])
+            x, y, columns = classic_edge_points(roi[:, margin:width - margin])
             x += margin
-            columns = width - 2 * margin
             covered = np.unique(x).size
             rival = None
         else:
