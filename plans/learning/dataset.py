@@ -1,4 +1,5 @@
-"""Reading a `labd.dataset/1` HDF5 file (ARCHITECTURE.md, "Learning from recorded trials").
+"""Reading a `labd.dataset/1` HDF5 file (docs/architecture.md,
+"Results and datasets").
 
 Only numpy and h5py: `labd model evaluate` reads datasets on a PC without torch.
 """
