@@ -7,13 +7,34 @@ the list, whether to alternate direction, how to decide the liquid has settled, 
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic_core import PydanticCustomError
 
+from plans.errors import InputFileError, describe
 from plans.recipe import DEFAULT_LIMITS, Limits, Recipe
+
+_CAMPAIGN_NAME = re.compile(r"[A-Za-z0-9._-]*[A-Za-z0-9][A-Za-z0-9._-]*")
+MAX_CAMPAIGN_NAME = 80
+
+
+def _usable_as_folder(name: str) -> str:
+    if not _CAMPAIGN_NAME.fullmatch(name):
+        raise PydanticCustomError(
+            "campaign_name",
+            "campaign name '{name}' names the data folder: use letters, digits, '.', '_' and "
+            "'-', with at least one letter or digit", {"name": name[:100]})
+    return name
+
+
+CampaignName = Annotated[str, Field(min_length=1, max_length=MAX_CAMPAIGN_NAME),
+                         AfterValidator(_usable_as_folder)]
+"""A campaign's name is its data folder's name: letters, digits, `.`, `_` and `-`, with at least
+one letter or digit (so never `.`, `..` or a name that sanitises to nothing)."""
 
 
 class SettleRule(BaseModel):
@@ -57,7 +78,7 @@ class Campaign(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    name: str = Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9._-]+$")
+    name: CampaignName
     policy: CampaignPolicy = CampaignPolicy()
     recipes: list[Recipe] = Field(min_length=1, max_length=10_000)
 
@@ -76,15 +97,23 @@ class _TrialEntry(BaseModel):
 class _CampaignFile(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    name: str
+    name: CampaignName
     policy: CampaignPolicy = CampaignPolicy()
     trial: list[_TrialEntry] = Field(min_length=1)
 
 
 def load_campaign(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Campaign:
-    """Read a campaign TOML; recipe paths are relative to the TOML file's folder."""
+    """Read a campaign TOML; recipe paths are relative to the TOML file's folder. Raises
+    InputFileError naming the file (the TOML or the recipe) and the line or key."""
     path = Path(path)
     with path.open("rb") as f:
-        spec = _CampaignFile.model_validate(tomllib.load(f))
+        try:
+            document = tomllib.load(f)
+        except tomllib.TOMLDecodeError as exc:
+            raise InputFileError(path, f"not valid TOML: {exc}") from None
+    try:
+        spec = _CampaignFile.model_validate(document)
+    except ValidationError as exc:
+        raise InputFileError(path, describe(exc)) from None
     recipes = [Recipe.load(path.parent / entry.recipe, limits=limits) for entry in spec.trial]
     return Campaign(name=spec.name, policy=spec.policy, recipes=recipes)

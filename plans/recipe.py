@@ -26,11 +26,14 @@ from pydantic import (
     ConfigDict,
     Field,
     JsonValue,
+    ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
+
+from plans.errors import InputFileError, describe
 
 SCHEMA_ID = "labd.recipe/1"
 
@@ -102,7 +105,7 @@ class Recipe(BaseModel):
     # Strict: a number written as a string, or a boolean, is malformed, not coerced.
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
 
-    schema_id: Literal["labd.recipe/1"] = Field(default=SCHEMA_ID, alias="schema")
+    schema_id: Literal["labd.recipe/1"] = Field(alias="schema")
     name: str = Field(min_length=1, max_length=120, pattern=r"^[^\x00-\x1f\x7f]+$")
     dt: float = Field(gt=0, allow_inf_nan=False, description="sample period (s)")
     s: Samples = Field(description="position along the flask axis from the start pose (m)")
@@ -111,6 +114,18 @@ class Recipe(BaseModel):
     settle_s: float = Field(default=1.0, ge=0, le=60, allow_inf_nan=False,
                             description="recording time after the motion ends (s)")
     meta: dict[str, JsonValue] = Field(default_factory=dict, description="provenance")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _says_its_format(cls, data: Any) -> Any:
+        # Required, and said plainly: a document that does not name its format may be anything
+        # (another tool's JSON, a future version), so it is refused rather than guessed at.
+        if isinstance(data, dict) and "schema" not in data and "schema_id" not in data:
+            raise PydanticCustomError(
+                "recipe_schema_missing",
+                "a recipe must name its format: add \"schema\": \"{schema}\"",
+                {"schema": SCHEMA_ID})
+        return data
 
     @field_validator("meta")
     @classmethod
@@ -138,7 +153,7 @@ class Recipe(BaseModel):
         limits: Limits = DEFAULT_LIMITS,
     ) -> Recipe:
         """Build and validate a recipe from sampled s (m), v (m/s) and a (m/s²)."""
-        data = {"name": name, "dt": dt, "s": np.asarray(s, dtype=float),
+        data = {"schema": SCHEMA_ID, "name": name, "dt": dt, "s": np.asarray(s, dtype=float),
                 "v": np.asarray(v, dtype=float), "a": np.asarray(a, dtype=float),
                 "settle_s": settle_s, "meta": meta or {}}
         return cls.model_validate(data, context={"limits": limits})
@@ -162,8 +177,13 @@ class Recipe(BaseModel):
 
     @classmethod
     def load(cls, path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Recipe:
-        """Read and validate a recipe JSON file."""
-        return cls.model_validate_json(Path(path).read_bytes(), context={"limits": limits})
+        """Read and validate a recipe JSON file; raises InputFileError naming the file (and the
+        line, for a file that is not JSON) and every bad field."""
+        path = Path(path)
+        try:
+            return cls.model_validate_json(path.read_bytes(), context={"limits": limits})
+        except ValidationError as exc:
+            raise InputFileError(path, describe(exc)) from None
 
     def save(self, path: str | Path) -> Path:
         """Write the recipe as JSON; returns the path."""
@@ -198,8 +218,8 @@ class Recipe(BaseModel):
 
     @property
     def file_stem(self) -> str:
-        """The name made safe for a file name."""
-        return re.sub(r"[^A-Za-z0-9._-]+", "_", self.name).strip("._") or "recipe"
+        """The name made safe for a file name: never empty, never `.`/`..`, no leading `-`."""
+        return re.sub(r"[^A-Za-z0-9._-]+", "_", self.name).strip("._-") or "recipe"
 
     def mirrored(self) -> Recipe:
         """The same motion reversed in direction (s, v, a negated), for alternating campaigns."""

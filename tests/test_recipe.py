@@ -303,7 +303,7 @@ def test_integrate_is_exact_for_piecewise_linear_acceleration():
 
 def test_json_schema_describes_the_format():
     schema = json_schema()
-    assert set(schema["required"]) == {"name", "dt", "s", "v", "a"}
+    assert set(schema["required"]) == {"schema", "name", "dt", "s", "v", "a"}
     assert schema["properties"]["schema"]["const"] == SCHEMA_ID
     assert schema["properties"]["s"]["items"]["type"] == "number"
     assert schema["additionalProperties"] is False

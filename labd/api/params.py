@@ -12,14 +12,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from labd.api.protocol import ErrorCode, RpcError, error_list, summarise
 from labd.journal import MAX_ITEMS_PER_ADD, MAX_PAGE, ItemState
-from plans.campaign import Campaign, CampaignPolicy
+from plans.campaign import Campaign, CampaignName, CampaignPolicy
 from plans.recipe import Limits, Recipe
 
 MAX_ID = 2**62
 """Largest id accepted; SQLite integers are 64-bit."""
 
 MAX_HISTORY_PAGE = 1000
-CAMPAIGN_NAME = r"^[A-Za-z0-9._-]+$"
 
 RowId = Annotated[int, Field(ge=1, le=MAX_ID)]
 
@@ -39,7 +38,7 @@ class QueueAddParams(Params):
     recipe: Recipe | None = None
     recipes: list[Recipe] | None = Field(default=None, min_length=1, max_length=10_000)
     campaign: Campaign | None = None
-    name: str | None = Field(default=None, min_length=1, max_length=80, pattern=CAMPAIGN_NAME)
+    name: CampaignName | None = None
     policy: CampaignPolicy | None = None
 
     @model_validator(mode="after")

@@ -65,7 +65,7 @@ class _Envelope(BaseModel):
 
     jsonrpc: Literal["2.0"]
     method: str = Field(min_length=1, max_length=100)
-    params: dict[str, Any] | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
     id: int | str | None = None
 
 
@@ -103,16 +103,19 @@ def parse_request(raw: bytes, max_bytes: int) -> Request:
         raise RpcError(ErrorCode.INVALID_REQUEST,
                        f"a request must be a JSON object, got {type(document).__name__}")
     request_id = _usable_id(document.get("id"))
-    if "params" in document and isinstance(document["params"], list):
+    if "params" in document and not isinstance(document["params"], dict):
+        # null included: "no params" is said by leaving the member out (JSON-RPC 2.0 §4.2).
+        given = "an array" if isinstance(document["params"], list) else (
+            "null" if document["params"] is None else type(document["params"]).__name__)
         raise RpcError(ErrorCode.INVALID_PARAMS,
-                       "params must be an object of named parameters, not an array",
+                       f"params must be an object of named parameters (or left out), not {given}",
                        request_id=request_id)
     try:
         envelope = _Envelope.model_validate(document)
     except ValidationError as exc:
         raise RpcError(ErrorCode.INVALID_REQUEST, f"invalid request: {summarise(exc)}",
                        error_list(exc), request_id=request_id) from None
-    return Request(method=envelope.method, params=envelope.params or {}, id=envelope.id,
+    return Request(method=envelope.method, params=envelope.params, id=envelope.id,
                    is_notification="id" not in document)
 
 
