@@ -12,7 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from drivers.ids.config import CameraConfig, Roi, SyntheticConfig
@@ -23,6 +23,7 @@ from labd.api.sockets import ApiConfig
 from labd.scheduler.placement import RepositionConfig, Workspace
 from labd.telemetry.config import MqttConfig
 from labd.vision.config import QualityLimits, SubpixelTuning, VisionConfig
+from plans.errors import InputFileError, describe
 from plans.models import EXAMPLE_TANK, Fluid, MSDModel, Tank
 from plans.recipe import Limits
 
@@ -99,6 +100,9 @@ class RecorderConfig(BaseModel):
                                     description="longest wait before data reaches the file (s)")
     queue_mib: int = Field(default=512, ge=16, le=16384,
                            description="per-trial write backlog before messages are dropped")
+    min_free_mib: int = Field(default=256, ge=0, le=1_048_576,
+                              description="space left free on the data disk beyond the next "
+                                          "trial's expected size; short of it the run pauses")
 
 
 class LogConfig(BaseModel):
@@ -202,16 +206,41 @@ def _merged(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _defaults() -> dict[str, Any]:
+    """Every table's defaults as plain values: a file or a `LABD_…` variable that sets one key
+    of a table is merged into them (pydantic would otherwise take the partial table as the
+    whole one and miss its other keys)."""
+    data: dict[str, Any] = {}
+    for name, field in Settings.model_fields.items():
+        default = field.get_default(call_default_factory=True)
+        if isinstance(default, BaseModel):
+            data[name] = default.model_dump(mode="json")
+    return _merged(data, {"robot": {"motion": {"buffer_depth": SIM_BUFFER_DEPTH}}})
+
+
 def load_settings(path: str | Path | None = None) -> Settings:
     """Read and validate the configuration (see the module docstring for where it comes from).
 
-    The simulation's camera and vision defaults are laid under the file as plain values, so a
-    file or a `LABD_CAMERA__…` variable that changes one key keeps the others."""
+    Partial tables are merged with the defaults (`_defaults`). A file that is not TOML, or a
+    value that fails validation, raises InputFileError naming the file and the line or key."""
     resolved = config_path(path)
-    data: dict[str, Any] = {"camera": SIM_CAMERA.model_dump(mode="json"),
-                            "vision": SIM_VISION.model_dump(mode="json"),
-                            "robot": {"motion": {"buffer_depth": SIM_BUFFER_DEPTH}}}
+    data = _defaults()
     if resolved is not None:
         with resolved.open("rb") as f:
-            data = _merged(data, tomllib.load(f))
-    return Settings(**data)
+            try:
+                document = tomllib.load(f)
+            except tomllib.TOMLDecodeError as exc:
+                raise InputFileError(resolved, f"not valid TOML: {exc}") from None
+        data = _merged(data, document)
+    try:
+        return Settings(**data)
+    except ValidationError as exc:
+        raise InputFileError(_sources(resolved), describe(exc)) from None
+
+
+def _sources(file: Path | None) -> str:
+    """What the settings were read from, for an error message."""
+    variables = any(key.startswith("LABD_") and key != "LABD_CONFIG" for key in os.environ)
+    if file is None:
+        return "the LABD_… variables" if variables else "the built-in configuration"
+    return f"{file} (with the LABD_… variables)" if variables else str(file)

@@ -75,6 +75,14 @@ def require_local(endpoint: str) -> None:
             "tcp://127.0.0.1 (and tunnel over SSH) instead")
 
 
+def check_binds(config: ApiConfig) -> None:
+    """The bind rule, one for `labd run` and `labd config check`: without `api.curve` both
+    endpoints must be local; raises InsecureBindError naming the first that is not."""
+    if config.curve is None:
+        for endpoint in (config.endpoint, config.events_endpoint):
+            require_local(endpoint)
+
+
 @dataclass(frozen=True)
 class ApiSockets:
     """The bound sockets and, with CURVE, the guard that authenticates their clients."""
@@ -93,9 +101,7 @@ class ApiSockets:
 def open_sockets(context: zmq.asyncio.Context, config: ApiConfig) -> ApiSockets:
     """Bind the ROUTER (requests) and PUB (events) sockets, both CURVE servers if `config.curve`
     is set (then call this on the running event loop, which serves the ZAP handler)."""
-    if config.curve is None:
-        for endpoint in (config.endpoint, config.events_endpoint):
-            require_local(endpoint)
+    check_binds(config)
     guard = None if config.curve is None else CurveGuard(context, config.curve)
     router = context.socket(zmq.ROUTER)
     pub = context.socket(zmq.PUB)

@@ -22,13 +22,18 @@ from labd.cli.client import progress_bar, submission
 
 REPO_CAMPAIGN = Path(__file__).resolve().parents[2] / "recipes" / "campaigns" / "demo.toml"
 FINAL_STATES = ("done", "failed", "aborted", "interrupted")
+DEMO_MARKER = ".labd-demo"
+"""The file that says a folder was made by `labd demo`, which may empty it again."""
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     demo = commands.add_parser("demo", help="run a short simulated campaign end to end")
     demo.add_argument("--campaign", type=Path, default=REPO_CAMPAIGN, help="campaign TOML")
     demo.add_argument("--dir", type=Path, default=Path("demo-run"),
-                      help="folder for the journal, the MCAP files and the log (emptied first)")
+                      help="folder for the journal, the MCAP files and the log; a folder an "
+                           "earlier demo made is emptied first, any other must be empty")
+    demo.add_argument("--force", action="store_true",
+                      help="empty --dir even if the demo did not make it")
     demo.add_argument("--timeout", type=float, default=600.0, help="give up after this long (s)")
     demo.set_defaults(handler=demo_command)
 
@@ -91,11 +96,26 @@ def print_summary(rows: list[dict[str, Any]]) -> None:
               f"{'' if jitter is None else f'{jitter * 1e3:.3f}':>9}  {Path(path).name}")
 
 
+def prepare_folder(folder: Path, *, force: bool) -> None:
+    """Make `folder` an empty demo folder. Only a folder holding the demo's marker (or an
+    empty one) is emptied, unless `force`: `--dir` pointed at someone's files must not wipe them.
+    Raises ValueError, saying what to do, for a folder that is neither."""
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"--dir {folder} is a file, not a folder")
+    if folder.is_dir() and any(folder.iterdir()):
+        if not (force or (folder / DEMO_MARKER).is_file()):
+            raise ValueError(f"--dir {folder} is not empty and was not made by labd demo (no "
+                             f"{DEMO_MARKER} in it); choose another folder, or pass --force to "
+                             "delete what is in it")
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / DEMO_MARKER).write_text("made by `labd demo`; the next demo run empties this "
+                                      "folder\n")
+
+
 def demo_command(args: argparse.Namespace) -> int:
     folder: Path = args.dir
-    if folder.exists():
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True)
+    prepare_folder(folder, force=args.force)
     env = daemon_environment(folder)
     params = submission(args.campaign)
     log_path = folder / "daemon.log"

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
+from labd.api.sockets import InsecureBindError, check_binds
 from labd.config import load_settings
 
 
@@ -34,6 +36,12 @@ def show_command(args: argparse.Namespace) -> int:
 
 
 def check_command(args: argparse.Namespace) -> int:
-    load_settings(args.file)
+    """Valid means `labd run` would accept it: the same validation and the same bind rule."""
+    settings = load_settings(args.file)
+    try:
+        check_binds(settings.api)
+    except InsecureBindError as exc:
+        print(f"labd: {args.file}: labd run would refuse it: {exc}", file=sys.stderr)
+        return 2
     print(f"{args.file}: valid")
     return 0
