@@ -113,6 +113,9 @@ class IdleControl:
     async def status(self) -> dict[str, str]:
         return {"state": "idle"}
 
+    def wake(self) -> None:
+        """Nothing runs the queue here."""
+
 
 def api_server(state_dir: Path) -> Callable[[threading.Event, list[str]], object]:
     async def main(ready: threading.Event, endpoint: list[str]) -> None:

@@ -49,6 +49,9 @@ class IdleControl:
     async def status(self) -> dict[str, str]:
         return {"state": "idle"}
 
+    def wake(self) -> None:
+        """Nothing runs the queue here."""
+
 
 class Server:
     """An API server on its own event loop thread; `endpoint` is where a client connects."""

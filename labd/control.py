@@ -23,6 +23,10 @@ class RunControl(Protocol):
         """The run state: running/paused/idle, the current trial, campaign progress, ETA."""
         ...
 
+    def wake(self) -> None:
+        """Items were just queued: look at the queue now rather than at the next poll."""
+        ...
+
     async def start(self) -> None:
         """Start (or continue) taking items from the queue."""
         ...

@@ -29,6 +29,8 @@ from labd.config import Settings
 from labd.journal import AsyncJournal, Journal
 from labd.logs import configure_logging
 from labd.recorder import Recorder
+from labd.recorder.naming import PART_SUFFIX, RECOVERED_SUFFIX
+from labd.scheduler.disk import DiskBudget, MiB
 from labd.scheduler.engine import RunEngine
 from labd.scheduler.frames import FramePump
 from labd.scheduler.settle import SettleMonitor
@@ -72,6 +74,10 @@ async def _recover(journal: AsyncJournal, recorder: Recorder) -> None:
     for path in files:
         if match := _SEQ_IN_NAME.match(path.name):
             by_item[int(match.group(1))] = path
+        # A trial whose disk filled up was recorded failed with its .part as its file.
+        part = path.with_name(path.name.removesuffix(RECOVERED_SUFFIX) + PART_SUFFIX)
+        for result_id in await journal.run(Journal.results_with_file, str(part)):
+            await journal.run(Journal.set_result_file, result_id, str(path))
     for item in recovered:
         log.warning("trial.interrupted", item_id=item.item_id, requeued=item.requeued)
         if (path := by_item.get(item.item_id)) is not None:
@@ -88,9 +94,16 @@ def _trial_context(settings: Settings, station: Station, recorder: Recorder,
         limits=settings.limits, geometry=station.geometry,
         workspace=settings.scheduler.workspace, reposition=settings.scheduler.reposition,
         publish=publish, config_snapshot=settings.model_dump(mode="json"),
-        pump=pump, settle_monitor=monitor,
+        pump=pump, settle_monitor=monitor, disk=_disk_budget(settings),
         calibration=(station.extractor.calibration.model_dump(mode="json")
                      if station.extractor.calibration is not None else None))
+
+
+def _disk_budget(settings: Settings) -> DiskBudget:
+    roi = settings.camera.roi
+    return DiskBudget(settings.paths.data_dir,
+                      image_bytes_per_s=roi.width * roi.height * settings.camera.frame_rate,
+                      margin_bytes=settings.recorder.min_free_mib * MiB)
 
 
 async def run_daemon(settings: Settings, *, install_signals: bool = True,
@@ -135,7 +148,7 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
             ctx = _trial_context(settings, station, recorder, publish, monitor, pump)
             engine = RunEngine(journal, ctx, publish)
             handlers = Handlers(journal, engine, model=ctx.model, limits=settings.limits,
-                                events=events)
+                                workspace=settings.scheduler.workspace, events=events)
             server = ApiServer(handlers, router, guard=sockets.guard,
                                max_request_bytes=settings.api.max_request_bytes)
             tasks = [asyncio.create_task(server.serve_forever(), name="api"),

@@ -60,6 +60,10 @@ class RecordingControl:
     def __init__(self) -> None:
         self.calls: list[tuple[str, Any]] = []
         self.state = "idle"
+        self.wakes = 0
+
+    def wake(self) -> None:
+        self.wakes += 1
 
     async def status(self) -> dict[str, Any]:
         return {"state": self.state, "calls": len(self.calls)}
@@ -196,7 +200,9 @@ def error_code(call: Any) -> int:
 
 
 def test_queue_add_list_get_and_history(server: ServerThread, client: Client) -> None:
+    wakes = server.control.wakes
     one = client.add(recipe=recipe("one"))
+    assert server.control.wakes == wakes + 1  # queue.add wakes the run engine
     many = client.add(recipes=[recipe("two"), recipe("three")], name="pair",
                       policy=CampaignPolicy(repeat=2))
     campaign = Campaign(name="night", recipes=[recipe("four")])

@@ -57,6 +57,9 @@ class IdleControl:
     async def status(self) -> dict[str, str]:
         return {"state": "idle"}
 
+    def wake(self) -> None:
+        """Nothing runs the queue here."""
+
     async def abort(self) -> None:
         raise AssertionError("a read-only key reached run.abort")
 

@@ -45,6 +45,7 @@ from labd.journal import (
 )
 from labd.journal.results import summaries, trial_lines
 from labd.journal.store import ADHOC_CAMPAIGN
+from labd.scheduler.placement import Workspace
 from plans.models import MSDModel
 from plans.recipe import Limits, Recipe
 
@@ -56,11 +57,15 @@ class Handlers:
     `events` (optional) announces queue changes on the `queue` topic."""
 
     def __init__(self, journal: AsyncJournal, control: RunControl, *, model: MSDModel,
-                 limits: Limits, events: EventPublisher | None = None) -> None:
+                 limits: Limits, workspace: Workspace | None = None,
+                 events: EventPublisher | None = None) -> None:
+        """`workspace`: the scheduler's, which `queue.add` checks each recipe against
+        (default: the default workspace)."""
         self._journal = journal
         self._control = control
         self._model = model
         self._limits = limits
+        self._workspace = workspace if workspace is not None else Workspace()
         self._events = events
         self._methods: dict[str, tuple[type[Params], Method]] = {
             "status": (NoParams, self.status),
@@ -138,6 +143,7 @@ class Handlers:
     # -- queue ----------------------------------------------------------------------------------
 
     async def queue_add(self, params: QueueAddParams) -> JsonValue:
+        self._check_workspace(params)
         added: AddResult
         if params.campaign is not None:
             added = await self._journal.run(Journal.add_campaign, params.campaign)
@@ -146,7 +152,27 @@ class Handlers:
                                             name=params.name or ADHOC_CAMPAIGN,
                                             policy=params.policy)
         self._announce("added", campaign_id=added.campaign_id, item_ids=list(added.item_ids))
+        self._control.wake()
         return added.model_dump(mode="json")
+
+    def _check_workspace(self, params: QueueAddParams) -> None:
+        """Refuse a recipe that fits the limits but can run nowhere in the workspace."""
+        if params.campaign is not None:
+            named = [(f"campaign.recipes[{i}]", r) for i, r in enumerate(params.campaign.recipes)]
+        elif params.recipe is not None:
+            named = [("recipe", params.recipe)]
+        else:
+            named = [(f"recipes[{i}]", r) for i, r in enumerate(params.recipes or [])]
+        errors: list[JsonValue] = []
+        for loc, recipe in named:
+            if (misfit := self._workspace.misfit(recipe)) is not None:
+                errors.append({"loc": loc, "msg": misfit, "type": "workspace"})
+        if errors:
+            first = errors[0]
+            assert isinstance(first, dict)
+            more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+            raise RpcError(ErrorCode.INVALID_PARAMS,
+                           f"invalid params: {first['loc']}: {first['msg']}{more}", errors[:20])
 
     async def queue_list(self, params: QueueListParams) -> JsonValue:
         items = await self._journal.run(Journal.items, params.states,
@@ -198,6 +224,9 @@ class Handlers:
             recipe = Recipe.model_validate(params.recipe, context={"limits": self._limits})
         except ValidationError as exc:
             return {"valid": False, "errors": error_list(exc, prefix=("recipe",))}
+        if (misfit := self._workspace.misfit(recipe)) is not None:
+            return {"valid": False, "errors": [{"loc": "recipe", "msg": misfit,
+                                                "type": "workspace"}]}
         s, v, a = recipe.arrays
         return {"valid": True, "name": recipe.name, "n_samples": recipe.n_samples,
                 "duration_s": recipe.duration, "distance_m": recipe.distance,

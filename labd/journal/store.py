@@ -365,14 +365,7 @@ class Journal:
                 raise ConflictError(
                     f"item {running[0]} is still running; finish or recover it first")
             while True:
-                row = conn.execute(
-                    "SELECT i.id, i.campaign_id, c.name, c.policy, c.state, i.trial_index, "
-                    "i.attempts, r.body FROM items i "
-                    "JOIN campaigns c ON c.id = i.campaign_id "
-                    "JOIN recipes r ON r.id = i.recipe_id "
-                    f"WHERE i.state = 'queued' AND c.state IN "
-                    f"({_placeholders(RUNNABLE_CAMPAIGN_STATES)}) "
-                    "ORDER BY i.position, i.id LIMIT 1", RUNNABLE_CAMPAIGN_STATES).fetchone()
+                row = self._next_runnable(conn)
                 if row is None:
                     return None
                 item_id, campaign_id, name, policy, campaign_state, index, attempts, body = row
@@ -395,6 +388,32 @@ class Journal:
                                    policy=CampaignPolicy.model_validate_json(policy),
                                    trial_index=index, attempt=attempts + 1, recipe=recipe)
 
+    def release(self, item_id: int, reason: str) -> ItemRow:
+        """Put a claimed item back, unstarted: queued at the front, its attempt not counted,
+        no result recorded (the engine found no room for its file before anything moved)."""
+        with self._write() as conn:
+            item = self._item(conn, item_id)
+            if item.state != "running":
+                raise ConflictError(f"item {item_id} is {item.state}, not running")
+            self._set_item_state(conn, item_id, "queued")
+            conn.execute("UPDATE items SET attempts = attempts - 1, started_at = NULL "
+                         "WHERE id = ?", (item_id,))
+            self._log(conn, "trial.released", f"item {item_id} put back unstarted: {reason}",
+                      campaign_id=item.campaign_id, item_id=item_id)
+            return self._item(conn, item_id)
+
+    @staticmethod
+    def _next_runnable(conn: sqlite3.Connection) -> tuple[Any, ...] | None:
+        row: tuple[Any, ...] | None = conn.execute(
+            "SELECT i.id, i.campaign_id, c.name, c.policy, c.state, i.trial_index, "
+            "i.attempts, r.body FROM items i "
+            "JOIN campaigns c ON c.id = i.campaign_id "
+            "JOIN recipes r ON r.id = i.recipe_id "
+            f"WHERE i.state = 'queued' AND c.state IN "
+            f"({_placeholders(RUNNABLE_CAMPAIGN_STATES)}) "
+            "ORDER BY i.position, i.id LIMIT 1", RUNNABLE_CAMPAIGN_STATES).fetchone()
+        return row
+
     def _reject_stored_recipe(self, conn: sqlite3.Connection, item_id: int, campaign_id: int,
                               exc: ValidationError) -> None:
         reason = f"recipe no longer passes the limits: {exc.errors()[0]['msg']}"
@@ -403,12 +422,14 @@ class Journal:
                   campaign_id=campaign_id, item_id=item_id)
         self._settle_campaign(conn, campaign_id)
 
-    def finish(self, item_id: int, result: TrialResult, *, requeue: bool = False) -> ItemRow:
+    def finish(self, item_id: int, result: TrialResult, *, requeue: bool = False,
+               retry: bool = True) -> ItemRow:
         """Record the running item's result and set its next state.
 
         `done` → done. `failed` → back to the front of the queue while its failed runs are fewer
-        than the campaign's `retry.max_attempts`, else failed. `aborted` → back to the front if
-        `requeue` (an immediate pause), else aborted; an aborted run does not use up a retry."""
+        than the campaign's `retry.max_attempts` and `retry` (False: the failure would repeat),
+        else failed. `aborted` → back to the front if `requeue` (an immediate pause), else
+        aborted; an aborted run does not use up a retry."""
         if result.status == "interrupted":
             raise InvalidInputError("status 'interrupted' is recorded by recover(), not finish()")
         with self._write() as conn:
@@ -419,7 +440,7 @@ class Journal:
             if result.status == "done":
                 new_state: ItemState = "done"
             elif result.status == "failed":
-                new_state = "queued" if self._retry_left(conn, item) else "failed"
+                new_state = "queued" if retry and self._retry_left(conn, item) else "failed"
             else:
                 new_state = "queued" if requeue else "aborted"
             self._set_item_state(conn, item_id, new_state, last_error=result.error)
@@ -469,6 +490,12 @@ class Journal:
                          (file_path, updated.model_dump_json(), result_id))
             self._log(conn, "result.file", f"result {result_id} file set to {file_path}",
                       item_id=row[0], data={"result_id": result_id, "file_path": file_path})
+
+    def results_with_file(self, file_path: str) -> list[int]:
+        """The ids of the results whose file is `file_path` (a `.part` a failed write left)."""
+        with self._read() as conn:
+            return [row[0] for row in conn.execute(
+                "SELECT id FROM results WHERE file_path = ? ORDER BY id", (file_path,))]
 
     def set_campaign_state(self, campaign_id: int, state: CampaignState,
                            reason: str | None = None) -> CampaignRow:

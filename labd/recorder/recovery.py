@@ -11,6 +11,7 @@ deleted, so a crash during recovery just means recovering again.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections import Counter
 from collections.abc import Collection
@@ -19,6 +20,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Final
 
+import structlog
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -26,6 +28,8 @@ from mcap.writer import CompressionType, Writer
 from labd.recorder import metadata
 from labd.recorder.mcap_file import CHUNK_SIZE_BYTES, LIBRARY, PROFILE, fsync_directory
 from labd.recorder.naming import PART_SUFFIX, recovered_path, recovering_path
+
+log = structlog.get_logger("labd.recovery")
 
 # No record labd writes comes near this; a corrupt length field must not make the reader try
 # to allocate gigabytes.
@@ -42,12 +46,23 @@ class _Salvage:
 
 def recover(data_dir: Path, *, skip: Collection[Path] = ()) -> list[Path]:
     """Recover every `*.mcap.part` under `data_dir` (any depth) except those in `skip` (files
-    still being written); returns the recovered files' paths. Run it at start-up, before any
-    trial opens; it reads and rewrites whole files, so call it off the event loop."""
+    still being written); returns the recovered files' paths. A part that cannot be copied (a
+    full disk) is kept and logged, not raised. Run it at start-up, before any trial opens; it
+    reads and rewrites whole files, so call it off the event loop."""
     skipped = {Path(p).resolve() for p in skip}
     parts = sorted(p for p in Path(data_dir).rglob("*" + PART_SUFFIX)
                    if p.is_file() and p.resolve() not in skipped)
-    return [recover_part(part) for part in parts]
+    recovered = []
+    for part in parts:
+        try:
+            recovered.append(recover_part(part))
+        except OSError as exc:
+            # A full disk has no room for the copy: keep the .part (nothing is lost) and start
+            # anyway; the next start-up tries again.
+            with contextlib.suppress(OSError):
+                recovering_path(part).unlink(missing_ok=True)
+            log.warning("recording.recovery_failed", part=str(part), error=str(exc))
+    return recovered
 
 
 def recover_part(part: Path) -> Path:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from typing import Any, Literal
 
 import structlog
@@ -18,6 +19,8 @@ from pydantic import JsonValue
 from drivers.kawasaki.faults import KawasakiError
 from labd.control import RunStateError
 from labd.journal import AsyncJournal, Journal
+from labd.journal.records import ClaimedItem, TrialResult
+from labd.scheduler.disk import DiskError
 from labd.scheduler.trial import Publish, TrialContext, TrialOutcome, TrialRunner
 
 log = structlog.get_logger("labd.engine")
@@ -25,7 +28,8 @@ log = structlog.get_logger("labd.engine")
 EngineState = Literal["idle", "running", "pausing", "paused", "stopping"]
 
 IDLE_POLL_S = 0.2
-"""How often an idle queue is looked at again (a queue.add also wakes the engine)."""
+"""How often an idle queue is looked at again; `queue.add` wakes the engine at once
+(`wake()`), so the poll only catches changes made behind the API's back."""
 
 
 class RunEngine:
@@ -113,12 +117,17 @@ class RunEngine:
 
     async def run_forever(self) -> None:
         while True:
+            # Cleared before the queue is looked at, not before the wait: a queue.add that lands
+            # while claim_next finds nothing still ends the wait that follows.
+            self._wake.clear()
             if self.state != "running":
                 await self._sleep()
                 continue
             item = await self._journal.run(Journal.claim_next)
             if item is None:
                 await self._sleep()
+                continue
+            if await self._disk_is_short(item):
                 continue
             self._runner = TrialRunner(self._ctx, item)
             with structlog.contextvars.bound_contextvars(
@@ -127,15 +136,47 @@ class RunEngine:
                 # The runner stays current until its result is in the journal: shutdown waits
                 # for that, so a SIGTERM never exits between a trial's end and its record.
                 try:
-                    outcome = await self._runner.run()
+                    outcome = await self._run_trial(self._runner)
                     await self._conclude(item.item_id, item.campaign_id, outcome)
                 finally:
                     self._runner = None
                 log.info("trial.end", status=outcome.result.status, error=outcome.result.error,
                          peak_measured_m=outcome.result.peak_eta_measured_m,
                          peak_predicted_m=outcome.result.peak_eta_predicted_m)
-            if outcome.result.status == "failed" and outcome.fault is None:
+            if outcome.result.status == "failed" and outcome.fault is None and outcome.retry:
                 await asyncio.sleep(item.policy.retry.backoff_s)
+
+    async def _run_trial(self, runner: TrialRunner) -> TrialOutcome:
+        """The runner's outcome; anything it raises fails this trial, never the daemon."""
+        started = time.time()
+        try:
+            return await runner.run()
+        except Exception as exc:
+            log.exception("trial.crashed")
+            for future in self._ctx.recorder.abort_all(f"the trial crashed: {exc!r}"):
+                with contextlib.suppress(Exception):
+                    await asyncio.wrap_future(future)
+            # An unexpected error may say the station is in a state nobody planned for: pause
+            # so that a person looks before the next trial moves the arm.
+            return TrialOutcome(
+                TrialResult(status="failed", started_at=started, finished_at=time.time(),
+                            error=f"internal error: {exc!r}"[:4000]), fault=exc)
+
+    async def _disk_is_short(self, item: ClaimedItem) -> bool:
+        """If the claimed trial's file would not fit on the data disk, put it back unstarted
+        and pause the run with reason "disk: …"."""
+        budget = self._ctx.disk
+        if budget is None:
+            return False
+        reason = await asyncio.to_thread(budget.shortfall, item.recipe)
+        if reason is None:
+            return False
+        await self._journal.run(Journal.release, item.item_id, reason)
+        log.warning("campaign.paused", reason=reason)
+        for campaign in await self._journal.run(Journal.campaigns, ["queued", "running"]):
+            await self._journal.run(Journal.set_campaign_state, campaign.id, "paused", reason)
+        self._set("paused", reason)
+        return True
 
     async def shutdown(self, reason: str) -> None:
         """Abort the current trial (requeued) and wait until it has been concluded."""
@@ -149,9 +190,11 @@ class RunEngine:
     async def _conclude(self, item_id: int, campaign_id: int, outcome: TrialOutcome) -> None:
         self.trials_run += 1
         self.last_result = outcome.result.model_dump(mode="json", exclude={"details"})
-        await self._journal.run(Journal.finish, item_id, outcome.result, requeue=outcome.requeue)
+        await self._journal.run(Journal.finish, item_id, outcome.result, requeue=outcome.requeue,
+                                retry=outcome.retry)
         if outcome.fault is not None:
-            reason = f"trial {item_id} faulted: {outcome.fault}"
+            reason = (str(outcome.fault) if isinstance(outcome.fault, DiskError)
+                      else f"trial {item_id} faulted: {outcome.fault}")
             log.warning("campaign.paused", reason=reason)
             await self._journal.run(Journal.set_campaign_state, campaign_id, "paused", reason)
             self._set("paused", reason)
@@ -161,7 +204,6 @@ class RunEngine:
             self._set("idle", "stopped after the trial, as asked")
 
     async def _sleep(self) -> None:
-        self._wake.clear()
         # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a cancellation that
         # arrives as the event is set (as shutdown does), and the loop would never end.
         with contextlib.suppress(TimeoutError):

@@ -45,6 +45,18 @@ class Workspace(BaseModel):
         return (self.lower - margin <= start + float(s.min())
                 and start + float(s.max()) <= self.upper + margin)
 
+    def misfit(self, recipe: Recipe) -> str | None:
+        """None if `recipe` fits somewhere in the workspace (after a reposition if need be),
+        else why not, with both lengths."""
+        s, _, _ = recipe.arrays
+        span = float(s.max()) - float(s.min())
+        length = self.upper - self.lower
+        if span <= length + AT_REST_TOLERANCE_M:
+            return None
+        return (f"recipe {recipe.name!r} spans {span:.3f} m (s from {float(s.min()):+.3f} to "
+                f"{float(s.max()):+.3f} m) but the workspace (scheduler.workspace, "
+                f"{self.lower:+.3f} to {self.upper:+.3f} m) is {length:.3f} m long")
+
     def start_range(self, recipe: Recipe) -> tuple[float, float]:
         """The start positions (m) from which `recipe` stays inside."""
         s, _, _ = recipe.arrays
@@ -82,11 +94,10 @@ def place(recipe: Recipe, position: float, workspace: Workspace, *, alternate: b
         mirror = recipe.mirrored()
         if workspace.admits(position, mirror):
             return Placement(mirror, mirrored=True, reposition_to=None)
+    if (misfit := workspace.misfit(recipe)) is not None:
+        raise PlacementError(misfit)
     low, high = workspace.start_range(recipe)
-    if low > high:
-        raise PlacementError(
-            f"recipe {recipe.name!r} spans {high - low + workspace.upper - workspace.lower:.3f} m"
-            f" but the workspace is {workspace.upper - workspace.lower:.3f} m long")
+    high = max(low, high)  # a recipe within the tolerance of the whole length
     return Placement(recipe, mirrored=False, reposition_to=min(max(position, low), high))
 
 

@@ -22,12 +22,13 @@ from drivers.ids.source import CameraError
 from drivers.kawasaki.faults import KawasakiError
 from drivers.kawasaki.planning import StreamPlan
 from drivers.kawasaki.pose import Pose
-from drivers.kawasaki.robot import Robot, RunResult, TrialRun
+from drivers.kawasaki.robot import RunResult
 from drivers.kawasaki.streamer import SEQ_MASK, Feedback
 from labd.journal.records import ClaimedItem, TrialResult
 from labd.recorder import Recorder
-from labd.recorder.trial import TrialRecording
+from labd.recorder.trial import RecorderError, TrialRecording
 from labd.scheduler.capture import TrialCapture
+from labd.scheduler.disk import DiskBudget, DiskError, disk_failure_reason, salvage
 from labd.scheduler.frames import FramePump
 from labd.scheduler.placement import (
     Placement,
@@ -38,6 +39,7 @@ from labd.scheduler.placement import (
     reposition_recipe,
 )
 from labd.scheduler.prediction import predict, trial_metrics
+from labd.scheduler.robot import MotionRun, StationRobot
 from labd.scheduler.settle import SettleMonitor, SettleOutcome, wait_until_settled
 from plans.models import MSDModel
 from plans.recipe import Limits, Recipe
@@ -90,7 +92,7 @@ class StationGeometry:
 class TrialContext:
     """What a trial needs from the station; built once by the daemon."""
 
-    robot: Robot
+    robot: StationRobot
     recorder: Recorder
     model: MSDModel
     limits: Limits
@@ -102,13 +104,19 @@ class TrialContext:
     pump: FramePump | None = None
     settle_monitor: SettleMonitor | None = None
     calibration: dict[str, Any] | None = None
+    disk: DiskBudget | None = None
     last_motion_end_ns: int | None = None
 
 
 @dataclass
 class TrialOutcome:
+    """`requeue`: an aborted trial goes back to the queue; `retry`: a failed one may run again
+    (False for a failure that would repeat, such as a recipe that does not fit); `fault`: the
+    station is in trouble and the engine pauses the campaign with it."""
+
     result: TrialResult
     requeue: bool = False
+    retry: bool = True
     fault: Exception | None = None
     end_position_m: float | None = None
 
@@ -125,7 +133,7 @@ class TrialRunner:
 
     ctx: TrialContext
     item: ClaimedItem
-    _run: TrialRun | None = None
+    _run: MotionRun | None = None
     _abort: _Abort | None = None
     _tail: asyncio.Event = field(default_factory=asyncio.Event)
     _logged: int = 0
@@ -164,10 +172,12 @@ class TrialRunner:
                     details["planning_wait_s"] = (time.monotonic_ns() - settled_ns) / 1e9
             plan = planning.result()
             details["settle"] = _settle_detail(settle)
-        except (KawasakiError, PlacementError) as exc:
-            return TrialOutcome(TrialResult(status="failed", started_at=started_wall,
-                                            finished_at=time.time(), error=str(exc),
-                                            details=details), fault=exc)
+        except PlacementError as exc:
+            # The recipe does not fit the workspace: no retry can change that, and the station
+            # is fine, so the campaign carries on with its next trial.
+            return self._failed_before_motion(started_wall, details, exc, retry=False)
+        except KawasakiError as exc:
+            return self._failed_before_motion(started_wall, details, exc, fault=exc)
         if self._abort is not None:
             return self._aborted_before_motion(started_wall, details)
         return await self._record(placement.recipe, pose, plan, started_wall, details)
@@ -189,6 +199,13 @@ class TrialRunner:
             raise KawasakiError(f"reposition move stopped: {result.reason}")
         return await ctx.robot.pose()
 
+    def _failed_before_motion(self, started_wall: float, details: dict[str, Any],
+                              error: Exception, *, retry: bool = True,
+                              fault: Exception | None = None) -> TrialOutcome:
+        return TrialOutcome(TrialResult(status="failed", started_at=started_wall,
+                                        finished_at=time.time(), error=str(error),
+                                        details=details), retry=retry, fault=fault)
+
     def _aborted_before_motion(self, started_wall: float,
                                details: dict[str, Any]) -> TrialOutcome:
         assert self._abort is not None
@@ -199,9 +216,13 @@ class TrialRunner:
     async def _record(self, recipe: Recipe, start_pose: Pose, plan: StreamPlan,
                       started_wall: float, details: dict[str, Any]) -> TrialOutcome:
         ctx, item = self.ctx, self.item
-        recording = ctx.recorder.open_trial(
-            item.campaign, item.item_id, recipe.file_stem, recipe_json=recipe.to_json(),
-            config=ctx.config_snapshot, calibration=ctx.calibration)
+        try:
+            recording = ctx.recorder.open_trial(
+                item.campaign, item.item_id, recipe.file_stem, recipe_json=recipe.to_json(),
+                config=ctx.config_snapshot, calibration=ctx.calibration)
+        except ValueError as exc:  # a name or metadata no file can take: the same every time
+            error = ValueError(f"cannot record the trial: {exc}")
+            return self._failed_before_motion(started_wall, details, error, retry=False)
         capture = TrialCapture(recording)
         if ctx.pump is not None:
             ctx.pump.attach(capture)
@@ -244,12 +265,22 @@ class TrialRunner:
                  else str(fault) if fault is not None else None)
         recording.event(time.monotonic_ns(), "finished", status=status)
         row.update(status=status, started_at=started_wall, finished_at=time.time(), error=error)
-        path = await asyncio.wrap_future(recording.finish(row, status))
+        try:
+            path = await asyncio.wrap_future(recording.finish(row, status))
+        except RecorderError as exc:
+            # The disk failed the file (full, I/O error): the trial fails, the daemon goes on,
+            # and the campaign pauses, since the next trial would meet the same disk.
+            path = await salvage(recording.part_path)
+            fault = DiskError(disk_failure_reason(exc))
+            status, error = "failed", str(fault)
+            row.update(status=status, error=error)
+            log.error("trial.recording_failed", error=str(exc), kept=str(path))
         row["file_path"] = str(path)
         outcome = TrialOutcome(
             TrialResult(**{k: row[k] for k in TrialResult.model_fields if k in row}),
-            requeue=self._abort.requeue if self._abort is not None else False,
-            fault=fault if self._abort is None else None)
+            requeue=(self._abort.requeue if self._abort is not None and status == "aborted"
+                     else False),
+            fault=fault if self._abort is None or status == "failed" else None)
         with contextlib.suppress(KawasakiError):
             outcome.end_position_m = ctx.geometry.position_of(await ctx.robot.pose())
         ctx.publish("trial.finished", {"item_id": item.item_id, "status": status,
