@@ -20,6 +20,7 @@ from drivers.kawasaki.emulator.config import EmulatorConfig
 from drivers.kawasaki.robot import RobotConfig
 from drivers.twin.liquid import LiquidTruthConfig
 from labd.api.sockets import ApiConfig
+from labd.recorder.modes import ImageRecording
 from labd.scheduler.placement import RepositionConfig, Workspace
 from labd.telemetry.config import MqttConfig
 from labd.vision.config import QualityLimits, SubpixelTuning, VisionConfig
@@ -100,6 +101,7 @@ class RecorderConfig(BaseModel):
                                     description="longest wait before data reaches the file (s)")
     queue_mib: int = Field(default=512, ge=16, le=16384,
                            description="per-trial write backlog before messages are dropped")
+    images: ImageRecording = ImageRecording()
     min_free_mib: int = Field(default=256, ge=0, le=1_048_576,
                               description="space left free on the data disk beyond the next "
                                           "trial's expected size; short of it the run pauses")

@@ -95,14 +95,22 @@ def _trial_context(settings: Settings, station: Station, recorder: Recorder,
         workspace=settings.scheduler.workspace, reposition=settings.scheduler.reposition,
         publish=publish, config_snapshot=settings.model_dump(mode="json"),
         pump=pump, settle_monitor=monitor, disk=_disk_budget(settings),
+        images=settings.recorder.images, vision_roi_offset=_vision_offset(settings),
         calibration=(station.extractor.calibration.model_dump(mode="json")
                      if station.extractor.calibration is not None else None))
 
 
+def _vision_offset(settings: Settings) -> tuple[int, int]:
+    roi = settings.vision.roi
+    return (0, 0) if roi is None else (roi.x, roi.y)
+
+
 def _disk_budget(settings: Settings) -> DiskBudget:
     roi = settings.camera.roi
+    stored = settings.recorder.images.stored_fraction(roi.height)
     return DiskBudget(settings.paths.data_dir,
-                      image_bytes_per_s=roi.width * roi.height * settings.camera.frame_rate,
+                      image_bytes_per_s=roi.width * roi.height * settings.camera.frame_rate
+                      * stored,
                       margin_bytes=settings.recorder.min_free_mib * MiB)
 
 

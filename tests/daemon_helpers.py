@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from labd.api.client import Client
+from labd.api.client import Client, Subscriber
 from labd.cli.demo import daemon_environment
 from plans.campaign import CampaignPolicy, SettleRule
 from plans.profiles.cams import cycloidal
@@ -40,6 +40,10 @@ class Daemon:
     @property
     def endpoint(self) -> str:
         return self.env["LABD_API__ENDPOINT"]
+
+    @property
+    def events_endpoint(self) -> str:
+        return self.env["LABD_API__EVENTS_ENDPOINT"]
 
     @property
     def data_dir(self) -> Path:
@@ -105,6 +109,25 @@ def wait_for(predicate: Callable[[], Any], timeout: float, what: str, daemon: Da
             return value
         time.sleep(0.1)
     raise AssertionError(f"timed out waiting for {what}\n" + daemon.log_tail())
+
+
+def motion_reached(event_body: dict[str, Any], item_id: int, fraction: float) -> bool:
+    """Whether a `trial.progress` event says item `item_id` is `fraction` into its motion."""
+    return (event_body.get("item_id") == item_id and event_body.get("phase") == "motion"
+            and event_body.get("fraction", 0.0) >= fraction)
+
+
+def wait_for_motion(events: Subscriber, item_id: int, fraction: float, timeout: float,
+                    daemon: Daemon) -> None:
+    """Wait, on the daemon's PUB events, until item `item_id` is `fraction` into its motion:
+    a condition, not a guess of how long that takes on a loaded machine."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        event = events.receive(timeout_s=0.5)
+        if event is not None and motion_reached(event.body, item_id, fraction):
+            return
+    raise AssertionError(f"item {item_id} did not reach {fraction:.0%} of its motion\n"
+                         + daemon.log_tail())
 
 
 def item_states(client: Client, ids: list[int]) -> list[str]:

@@ -18,6 +18,7 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from labd.api.client import Subscriber
 from labd.recorder.topics import (
     CAMERA_IMAGE,
     MODEL_ETA,
@@ -26,7 +27,14 @@ from labd.recorder.topics import (
     SLOSH_ETA,
     TRIAL_EVENT,
 )
-from tests.daemon_helpers import QUICK_POLICY, item_states, quick_recipe, running, wait_for
+from tests.daemon_helpers import (
+    QUICK_POLICY,
+    item_states,
+    quick_recipe,
+    running,
+    wait_for,
+    wait_for_motion,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -166,11 +174,10 @@ def test_kill_9_mid_trial_loses_nothing(tmp_path: Path) -> None:
 
 def test_sigterm_mid_trial_stops_it_cleanly(tmp_path: Path) -> None:
     long = quick_recipe("long", distance=0.3, duration=3.0, settle_s=0.5)
-    with running(tmp_path) as (daemon, client):
+    with (running(tmp_path) as (daemon, client),
+          Subscriber(daemon.events_endpoint, ["trial.progress"]) as events):
         item = client.add(recipe=long, name="term", policy=QUICK_POLICY)["item_ids"][0]
-        wait_for(lambda: list((daemon.data_dir / "term").glob("*.mcap.part")), 60, "the trial",
-                 daemon)
-        time.sleep(1.0)
+        wait_for_motion(events, item, 0.3, 60, daemon)
         daemon.signal(signal.SIGTERM)
         assert daemon.wait(30) == 0
     assert not list((daemon.data_dir / "term").glob("*.part"))

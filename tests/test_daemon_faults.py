@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+import zmq
+import zmq.asyncio
 
 from drivers.ids.synthetic import SyntheticCamera
 from labd.api.client import AsyncClient, add_params
@@ -22,7 +25,7 @@ from labd.cli.demo import daemon_environment
 from labd.config import load_settings
 from labd.daemon import run_daemon
 from labd.station import Station
-from tests.daemon_helpers import QUICK_POLICY, quick_recipe
+from tests.daemon_helpers import QUICK_POLICY, motion_reached, quick_recipe
 
 pytestmark = pytest.mark.slow
 
@@ -57,6 +60,34 @@ async def until(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def settings_endpoint() -> str:
+    """The events endpoint of the daemon `daemon_in_loop` started (from its environment)."""
+    return load_settings().api.events_endpoint
+
+
+@contextlib.contextmanager
+def progress_events(endpoint: str) -> Iterator[zmq.asyncio.Socket]:
+    """A SUB on the daemon's `trial.progress` events, on this test's event loop."""
+    socket = zmq.asyncio.Context.instance().socket(zmq.SUB)
+    socket.setsockopt(zmq.LINGER, 0)
+    socket.setsockopt(zmq.SUBSCRIBE, b"trial.progress")
+    socket.connect(endpoint)
+    try:
+        yield socket
+    finally:
+        socket.close()
+
+
+async def until_motion(events: zmq.asyncio.Socket, item_id: int, fraction: float,
+                       timeout: float) -> None:
+    """Wait until item `item_id` is `fraction` into its motion (its progress events say so)."""
+    async with asyncio.timeout(timeout):
+        while True:
+            _, body = await events.recv_multipart()
+            if motion_reached(json.loads(body), item_id, fraction):
+                return
+
+
 async def recording_started(folder: Path) -> bool:
     return bool(list((folder / "data" / "faults").glob("*.mcap.part")))
 
@@ -68,11 +99,11 @@ async def test_a_fault_aborts_the_trial_and_pauses_the_campaign(
     async with daemon_in_loop(tmp_path, monkeypatch) as (station, client):
         emulator = station.emulator
         assert emulator is not None
-        added = await client.call("queue.add", add_params(recipe=recipe, name="faults",
-                                                          policy=QUICK_POLICY))
-        item = added["item_ids"][0]
-        await until(lambda: recording_started(tmp_path), 60, "the trial's recording")
-        await asyncio.sleep(0.5)
+        with progress_events(settings_endpoint()) as events:
+            added = await client.call("queue.add", add_params(recipe=recipe, name="faults",
+                                                              policy=QUICK_POLICY))
+            item = added["item_ids"][0]
+            await until_motion(events, item, 0.2, 60)
         if fault == "estop":
             emulator.press_estop()
         else:
@@ -93,7 +124,7 @@ async def test_a_fault_aborts_the_trial_and_pauses_the_campaign(
         assert detail["campaign"]["reason"] == status["run"]["reason"]
         assert detail["item"]["state"] == "queued"  # back in the queue, per the retry policy
 
-        # Nothing moves while paused.
+        # Nothing moves while paused: an absence, so this one can only be watched for a while.
         await asyncio.sleep(1.0)
         assert (await client.call("queue.get", {"id": item}))["item"]["attempts"] == 1
 

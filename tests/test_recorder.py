@@ -128,7 +128,7 @@ def test_every_topic_is_present_with_the_counts_sent(recorded: dict[str, Any]) -
     assert counts == {topic: len(recorded["sent"][topic]) for topic in topics.ALL_TOPICS}
     assert counts[topics.ROBOT_SETPOINT] == N_TICKS
     stats = recorded["recording"].stats()
-    assert stats.written == counts
+    assert stats.written == {topic: n for topic, n in counts.items() if n}  # no band here
     assert stats.messages_dropped == 0 and stats.lost == 0 and stats.error is None
     assert stats.state == "finished"
     assert stats.file_bytes == recorded["path"].stat().st_size

@@ -174,7 +174,8 @@ class Station:
     async def __aexit__(self, *exc: object) -> None:
         await self.engine.shutdown("test over")
         assert self.task is not None
-        assert not self.task.done(), "the engine loop ended: a trial took the daemon down"
+        assert not self.task.done() or self.task.cancelled(), \
+            "the engine loop ended: a trial took the daemon down"
         self.task.cancel()
         await asyncio.gather(self.task, return_exceptions=True)
         await self.recorder.shutdown()
@@ -310,6 +311,11 @@ async def test_shutdown_aborts_and_requeues_the_current_trial(tmp_path: Path) ->
         (item,) = st.add(recipe("a"))
         await until(st.robot.holding.is_set, "the trial to be mid-motion")
         await st.engine.shutdown("daemon stopping")
+        # What the daemon does next: cancel the loop. The result must already be recorded (a
+        # result row missing here was the SIGTERM test's TypeError: unpacking no row).
+        assert st.task is not None
+        st.task.cancel()
+        await asyncio.gather(st.task, return_exceptions=True)
         assert st.state(item) == "queued" and st.results(item)[0].status == "aborted"
         assert st.engine.state == "idle"
 

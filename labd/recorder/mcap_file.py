@@ -78,8 +78,8 @@ class TrialFile:
         writer = Writer(self._stream, chunk_size=CHUNK_SIZE_BYTES, compression=self._compression)
         writer.start(profile=PROFILE, library=LIBRARY)
         image_schema = register_schema(writer, RawImage)
-        self._channels[topics.CAMERA_IMAGE] = writer.register_channel(
-            topics.CAMERA_IMAGE, "protobuf", image_schema)
+        for topic in topics.IMAGE_TOPICS:
+            self._channels[topic] = writer.register_channel(topic, "protobuf", image_schema)
         for spec in topics.JSON_TOPICS:
             schema_id = writer.register_schema(spec.schema_name, "jsonschema", spec.schema_json())
             self._channels[spec.topic] = writer.register_channel(spec.topic, "json", schema_id)
@@ -111,10 +111,11 @@ class TrialFile:
         raise FileExistsError(f"no free file name for {self.final_path}")
 
     def write_image(self, log_time: int, sequence: int, image: NDArray[np.uint8],
-                    frame: str) -> int:
-        """Add one frame; returns the serialised message size (bytes)."""
+                    frame: str, topic: str = topics.CAMERA_IMAGE) -> int:
+        """Add one frame (or band, on `/camera/band`); returns the serialised message size
+        (bytes)."""
         data = encode_image(log_time, image, frame)
-        self._require_writer().add_message(self._channels[topics.CAMERA_IMAGE], log_time=log_time,
+        self._require_writer().add_message(self._channels[topic], log_time=log_time,
                                            data=data, publish_time=log_time, sequence=sequence)
         return len(data)
 

@@ -22,6 +22,9 @@ from typing import Any, Final
 from pydantic import BaseModel, ConfigDict, Field, JsonValue
 
 CAMERA_IMAGE: Final = "/camera/image"
+CAMERA_BAND: Final = "/camera/band"
+CAMERA_BAND_GEOMETRY: Final = "/camera/band_geometry"
+IMAGE_TOPICS: Final = (CAMERA_IMAGE, CAMERA_BAND)
 ROBOT_SETPOINT: Final = "/robot/setpoint"
 ROBOT_FEEDBACK: Final = "/robot/feedback"
 SLOSH_ETA: Final = "/slosh/eta"
@@ -88,6 +91,19 @@ class SurfaceEta(_Message):
     reason: str | None = Field(default=None, description="why the fit was rejected")
 
 
+class BandGeometry(_Message):
+    """Where a `/camera/band` image was cut (recording mode `band`, `labd.recorder.modes`):
+    band pixel (k, x) is frame pixel (first_row(x) + k, x), first_row(x) =
+    clip(round(image_slope·x + intercept_px) − half_height_px, 0, frame_height − band rows)."""
+
+    frame_id: int = Field(ge=0, description="camera frame id of the band (its sequence)")
+    image_slope: float = Field(description="surface line slope in the frame (rows/column)")
+    intercept_px: float = Field(description="surface line row at frame column 0 (px)")
+    half_height_px: int = Field(ge=0, description="rows kept each side of the line")
+    frame_width: int = Field(ge=1, description="the whole frame's columns (px)")
+    frame_height: int = Field(ge=1, description="the whole frame's rows (px)")
+
+
 class ModelEta(_Message):
     """The models' predicted η (m) at the wall, one field per model."""
 
@@ -139,9 +155,10 @@ JSON_TOPICS: Final[tuple[JsonTopic, ...]] = (
     JsonTopic(SLOSH_ETA, SurfaceEta, "labd.SurfaceEta"),
     JsonTopic(MODEL_ETA, ModelEta, "labd.ModelEta"),
     JsonTopic(TRIAL_EVENT, TrialEvent, "labd.TrialEvent"),
+    JsonTopic(CAMERA_BAND_GEOMETRY, BandGeometry, "labd.BandGeometry"),
 )
 JSON_TOPIC_BY_NAME: Final = {spec.topic: spec for spec in JSON_TOPICS}
-ALL_TOPICS: Final = (CAMERA_IMAGE, *(spec.topic for spec in JSON_TOPICS))
+ALL_TOPICS: Final = (*IMAGE_TOPICS, *(spec.topic for spec in JSON_TOPICS))
 
 
 def flatten_schema(schema: dict[str, Any]) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from pydantic import BaseModel
 from labd.recorder import metadata, topics
 from labd.recorder.clock import TrialClock
 from labd.recorder.mcap_file import TrialFile
+from labd.recorder.modes import Band
 
 DEFAULT_QUEUE_BYTES: Final = 512 * 1024 * 1024
 DEFAULT_FLUSH_INTERVAL_S: Final = 0.1
@@ -181,6 +182,24 @@ class TrialRecording:
                              f"dtype {image.dtype} shape {image.shape}")
         return self._put(topics.CAMERA_IMAGE, log_time, sequence % _UINT32, image, image.nbytes,
                          self._image_budget)
+
+    def band(self, t_ns: int, frame_id: int, band: Band, frame_shape: tuple[int, int]) -> bool:
+        """Queue the band of a frame (recording mode `band`): its pixels on `/camera/band` and
+        where they came from on `/camera/band_geometry`, both stamped like the frame. The
+        pixels are kept, not copied. Returns False if the pixels were dropped."""
+        sequence = _non_negative_int(frame_id, "frame_id")
+        pixels = band.pixels
+        if pixels.dtype != np.uint8 or pixels.ndim != 2 or 0 in pixels.shape:
+            raise ValueError(f"band must be a non-empty 2-D uint8 array, got dtype "
+                             f"{pixels.dtype} shape {pixels.shape}")
+        geometry = topics.BandGeometry(
+            frame_id=sequence, image_slope=band.image_slope, intercept_px=band.intercept_px,
+            half_height_px=band.half_height_px, frame_height=frame_shape[0],
+            frame_width=frame_shape[1])
+        if not self._put(topics.CAMERA_BAND, self.clock.log_time(t_ns), sequence % _UINT32,
+                         pixels, pixels.nbytes, self._image_budget):
+            return False
+        return self._put_json(topics.CAMERA_BAND_GEOMETRY, t_ns, geometry, sequence % _UINT32)
 
     def setpoint(self, t_ns: int, setpoint: dict[str, Any]) -> bool:
         """Queue a setpoint (fields of `topics.Setpoint`); its `seq` is the message sequence."""
@@ -338,7 +357,7 @@ class TrialRecording:
             assert entry.sequence is not None
             if isinstance(entry.payload, np.ndarray):
                 size = self._file.write_image(entry.log_time, entry.sequence, entry.payload,
-                                              self._image_frame)
+                                              self._image_frame, entry.topic)
             else:
                 size = self._file.write_json(entry.topic, entry.log_time, entry.sequence,
                                              entry.payload)

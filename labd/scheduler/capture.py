@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.ids.source import Frame
+from labd.recorder.modes import Band, FrameSelector, ImageRecording
 from labd.recorder.topics import SurfaceEta
 from labd.recorder.trial import TrialRecording
 from labd.vision.fit import SurfaceFit
@@ -24,9 +25,11 @@ def surface_message(frame_id: int, fit: SurfaceFit) -> dict[str, object]:
 
 @dataclass
 class TrialCapture:
-    """A frame listener for the open trial. Times are host monotonic ns, η in m."""
+    """A frame listener for the open trial. Times are host monotonic ns, η in m. `selector`
+    decides what of each image is stored (the recording mode); η is recorded for every frame."""
 
     recording: TrialRecording
+    selector: FrameSelector = field(default_factory=lambda: FrameSelector(ImageRecording()))
     frames: int = 0
     drops: int = 0
     incomplete: int = 0
@@ -37,7 +40,11 @@ class TrialCapture:
 
     def __call__(self, frame: Frame, fit: SurfaceFit) -> None:
         t = frame.host_time_ns
-        self.recording.image(t, frame.frame_id, frame.image)
+        kept = self.selector.select(frame.image, fit.ok, fit.image_slope, fit.intercept_px)
+        if isinstance(kept, Band):
+            self.recording.band(t, frame.frame_id, kept, frame.image.shape)
+        elif kept is not None:
+            self.recording.image(t, frame.frame_id, kept)
         self.recording.eta(t, surface_message(frame.frame_id, fit))
         self.frames += 1
         self.drops += frame.drops.missing

@@ -26,6 +26,7 @@ from drivers.kawasaki.robot import RunResult
 from drivers.kawasaki.streamer import SEQ_MASK, Feedback
 from labd.journal.records import ClaimedItem, TrialResult
 from labd.recorder import Recorder
+from labd.recorder.modes import FrameSelector, ImageRecording
 from labd.recorder.trial import RecorderError, TrialRecording
 from labd.scheduler.capture import TrialCapture
 from labd.scheduler.disk import DiskBudget, DiskError, disk_failure_reason, salvage
@@ -105,6 +106,8 @@ class TrialContext:
     settle_monitor: SettleMonitor | None = None
     calibration: dict[str, Any] | None = None
     disk: DiskBudget | None = None
+    images: ImageRecording = field(default_factory=ImageRecording)
+    vision_roi_offset: tuple[int, int] = (0, 0)
     last_motion_end_ns: int | None = None
 
 
@@ -223,7 +226,7 @@ class TrialRunner:
         except ValueError as exc:  # a name or metadata no file can take: the same every time
             error = ValueError(f"cannot record the trial: {exc}")
             return self._failed_before_motion(started_wall, details, error, retry=False)
-        capture = TrialCapture(recording)
+        capture = TrialCapture(recording, FrameSelector(ctx.images, ctx.vision_roi_offset))
         if ctx.pump is not None:
             ctx.pump.attach(capture)
         recording.event(time.monotonic_ns(), "started", item_id=item.item_id,
