@@ -34,7 +34,8 @@ def validate(data: Any, limits: Limits = DEFAULT_LIMITS) -> Recipe:
 def is_valid_by_hand(data: Any, limits: Limits = DEFAULT_LIMITS) -> bool:
     """An independent statement of the contract (docs/architecture.md), written without pydantic."""
     keys = {"schema", "name", "dt", "s", "v", "a", "settle_s", "meta"}
-    if not isinstance(data, dict) or not {"name", "dt", "s", "v", "a"} <= set(data) <= keys:
+    required = {"schema", "name", "dt", "s", "v", "a"}
+    if not isinstance(data, dict) or not required <= set(data) <= keys:
         return False
     if data.get("schema", SCHEMA_ID) != SCHEMA_ID:
         return False

@@ -11,8 +11,7 @@ import asyncio
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-import numpy as np
-from pydantic import JsonValue, ValidationError
+from pydantic import JsonValue
 
 from labd.api.events import EventPublisher, Topic
 from labd.api.params import (
@@ -33,7 +32,8 @@ from labd.api.params import (
     validate_params,
 )
 from labd.api.preview import preview
-from labd.api.protocol import ErrorCode, RpcError, error_list
+from labd.api.protocol import ErrorCode, RpcError
+from labd.api.validation import recipe_report
 from labd.control import RunControl, RunStateError
 from labd.journal import (
     AddResult,
@@ -47,7 +47,7 @@ from labd.journal.results import summaries, trial_lines
 from labd.journal.store import ADHOC_CAMPAIGN
 from labd.scheduler.placement import Workspace
 from plans.models import MSDModel
-from plans.recipe import Limits, Recipe
+from plans.recipe import Limits
 
 Method = Callable[[Any], Awaitable[JsonValue]]
 
@@ -220,18 +220,7 @@ class Handlers:
     # -- planning -------------------------------------------------------------------------------
 
     async def recipe_validate(self, params: RecipeValidateParams) -> JsonValue:
-        try:
-            recipe = Recipe.model_validate(params.recipe, context={"limits": self._limits})
-        except ValidationError as exc:
-            return {"valid": False, "errors": error_list(exc, prefix=("recipe",))}
-        if (misfit := self._workspace.misfit(recipe)) is not None:
-            return {"valid": False, "errors": [{"loc": "recipe", "msg": misfit,
-                                                "type": "workspace"}]}
-        s, v, a = recipe.arrays
-        return {"valid": True, "name": recipe.name, "n_samples": recipe.n_samples,
-                "duration_s": recipe.duration, "distance_m": recipe.distance,
-                "v_peak_m_s": float(np.abs(v).max()), "a_peak_m_s2": float(np.abs(a).max()),
-                "s_range_m": [float(s.min()), float(s.max())]}
+        return recipe_report(params.recipe, self._limits, self._workspace)
 
     async def plan_preview(self, params: PlanPreviewParams) -> JsonValue:
         # A long tail is a few hundred thousand samples: keep that off the event loop.

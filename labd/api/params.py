@@ -111,7 +111,7 @@ class HistoryListParams(Params):
     item_id: RowId | None = None
 
 
-CampaignKey = RowId | Annotated[str, Field(min_length=1, max_length=80, pattern=CAMPAIGN_NAME)]
+CampaignKey = RowId | CampaignName
 
 MAX_RESULTS_PAGE = 10_000
 

@@ -17,19 +17,6 @@ from labd.scheduler.placement import Workspace
 from plans.recipe import Limits, Recipe
 
 
-def workspace_misfit(workspace: Workspace, recipe: Recipe) -> str | None:
-    """None if `recipe` fits in `workspace` from some start position, else why not."""
-    low, high = workspace.start_range(recipe)
-    if low <= high:
-        return None
-    s, _, _ = recipe.arrays
-    span = float(s.max() - s.min())
-    return (f"recipe {recipe.name!r} spans {span:.3f} m (s from {float(s.min()):+.3f} to"
-            f" {float(s.max()):+.3f} m) but the workspace (scheduler.workspace,"
-            f" {workspace.lower:+.3f} to {workspace.upper:+.3f} m) is"
-            f" {workspace.upper - workspace.lower:.3f} m long")
-
-
 def recipe_report(data: Any, limits: Limits, workspace: Workspace) -> dict[str, JsonValue]:
     """{"valid": True, name, n_samples, duration_s, distance_m, peaks, s range} or
     {"valid": False, "errors": [{"loc", "msg", "type"}, …]}."""
@@ -37,7 +24,7 @@ def recipe_report(data: Any, limits: Limits, workspace: Workspace) -> dict[str, 
         recipe = Recipe.model_validate(data, context={"limits": limits})
     except ValidationError as exc:
         return {"valid": False, "errors": error_list(exc, prefix=("recipe",))}
-    if (misfit := workspace_misfit(workspace, recipe)) is not None:
+    if (misfit := workspace.misfit(recipe)) is not None:
         return {"valid": False, "errors": [{"loc": "recipe", "msg": misfit, "type": "workspace"}]}
     s, v, a = recipe.arrays
     return {"valid": True, "name": recipe.name, "n_samples": recipe.n_samples,
