@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from learning_data import LINEAR_TWIN, write_twin_dataset
+from learning_data import LINEAR_TWIN
 
 from plans.learning.dataset import Dataset, load_dataset
 from plans.learning.networks import Hyperparameters, predict
@@ -28,8 +28,8 @@ SMALL = Hyperparameters(hidden=12, batch_size=8, learning_rate=1e-2)
 
 
 @pytest.fixture(scope="module")
-def twin_data(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
-    return load_dataset(write_twin_dataset(tmp_path_factory.mktemp("data") / "twin.h5"))
+def twin_data(twin_dataset: Path) -> Dataset:
+    return load_dataset(twin_dataset)
 
 
 @pytest.fixture(scope="module")
@@ -176,10 +176,11 @@ def test_resuming_with_other_settings_is_refused(twin_data: Dataset, tmp_path: P
         train(other, twin_data, tmp_path, resume=True)
 
 
-def test_on_a_linear_twin_the_tuning_scalings_move_to_the_true_ones(tmp_path: Path) -> None:
+def test_on_a_linear_twin_the_tuning_scalings_move_to_the_true_ones(linear_twin_dataset: Path,
+                                                                     tmp_path: Path) -> None:
     """The linear twin's liquid is the model with damping × 0.55, gain × 0.93 and a 30 ms delay:
     exactly what the scalings can express, so they are identifiable."""
-    data = load_dataset(write_twin_dataset(tmp_path / "linear.h5", count=32, truth=LINEAR_TWIN))
+    data = load_dataset(linear_twin_dataset)
     hyper = SMALL.model_copy(update={"hidden": 16, "scaling_weight": 1e-4})
     fitted = fit(TrainSettings("tuning", hyper, max_epochs=30, patience=30, progress=False),
                  data, tmp_path / "model")

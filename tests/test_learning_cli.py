@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +15,6 @@ import h5py
 import optuna
 import pytest
 import torch
-from learning_data import write_twin_dataset
 from postgres_server import PostgresServer, postgres_bin
 
 from labd.cli import main
@@ -26,8 +26,8 @@ SMALL = ["--hidden", "8", "--batch-size", "8", "--threads", "1", "--quiet"]
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_twin_dataset(tmp_path_factory.mktemp("data") / "twin.h5", count=16)
+def data(twin_dataset: Path) -> Path:
+    return twin_dataset
 
 
 def test_train_then_evaluate_prints_table_1_and_writes_the_trials(data: Path, tmp_path: Path,
@@ -64,7 +64,8 @@ def test_evaluate_refuses_a_model_of_another_tank(data: Path, tmp_path: Path, ca
     out = tmp_path / "m"
     assert main(["model", "train", "--arch", "blackbox", "--data", str(data), "-o", str(out),
                  "--epochs", "1", *SMALL]) == 0
-    other = write_twin_dataset(tmp_path / "other.h5", count=4)
+    other = tmp_path / "other.h5"
+    shutil.copy(data, other)
     with h5py.File(other, "r+") as f:
         tank = json.loads(f.attrs["tank"])
         f.attrs["tank"] = json.dumps({**tank, "length": 0.08})
