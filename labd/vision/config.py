@@ -45,7 +45,8 @@ class SubpixelTuning(BaseModel):
     column_bin: int = Field(default=4, ge=1, le=64,
                             description="adjacent columns summed into one edge sample")
     column_step: int = Field(default=4, ge=1, le=256,
-                             description="columns between edge samples (= column_bin: use all)")
+                             description="columns between edge samples: the fit uses "
+                                         "column_bin/column_step of the width (equal: all)")
     coarse_step: int = Field(default=16, ge=1, le=256,
                              description="column spacing of the full-height search")
     band_half_height: int = Field(default=12, ge=4, le=200,
