@@ -285,10 +285,41 @@ def two_hump_ei(omega: float, zeta: float, vtol: float = DEFAULT_VTOL) -> Shaper
                               humps_fixed=(), zeros_free=zeros, humps_free=humps)
 
 
-SHAPERS: dict[str, Callable[[float, float], Shaper]] = {
-    "zv": zv, "zvd": zvd, "mzv": mzv, "ei": ei, "2hei": two_hump_ei,
-}
-"""Shaper constructors by the names the CLI and recipe meta use."""
+@dataclass(frozen=True)
+class ShaperSpec:
+    """One shaper design and where it holds, after Klipper's `INPUT_SHAPERS` table.
+
+    `max_zeta` is the largest damping ratio the design is valid for: the closed forms hold for
+    any ζ < 1 (kept below 0.95, where the damped period runs away), the solved EI family only
+    where its exact solve is known to converge with positive impulses. `impulses` and
+    `delay_periods` (the delay in damped periods) describe the cost of the design. Calling a
+    spec designs the shaper, refusing a damping ratio outside 0…max_zeta."""
+
+    name: str
+    design: Callable[[float, float], Shaper]
+    max_zeta: float
+    impulses: int
+    delay_periods: float
+    summary: str
+
+    def __call__(self, omega: float, zeta: float) -> Shaper:
+        if not 0.0 <= zeta <= self.max_zeta:  # also refuses NaN
+            fits = [s.name for s in SHAPERS.values() if 0.0 <= zeta <= s.max_zeta]
+            raise ValueError(
+                f"the {self.name} shaper holds for damping ratios 0…{self.max_zeta:g}, got "
+                f"zeta = {zeta:g}" + (f"; {', '.join(fits)} hold there" if fits else ""))
+        return self.design(omega, zeta)
+
+
+SHAPERS: dict[str, ShaperSpec] = {spec.name: spec for spec in (
+    ShaperSpec("zv", zv, 0.95, 2, 0.5, "zero vibration (seed Eq. 13), the shortest"),
+    ShaperSpec("zvd", zvd, 0.95, 3, 1.0, "zero vibration and derivative, robust to ω errors"),
+    ShaperSpec("mzv", mzv, 0.95, 3, 0.75, "modified ZV: three impulses, shorter than ZVD"),
+    # Beyond these the exact damped solve fails or gives a negative impulse (tested).
+    ShaperSpec("ei", ei, 0.45, 3, 1.0, "extra-insensitive: V ≤ 5 % over a wide band"),
+    ShaperSpec("2hei", two_hump_ei, 0.2, 4, 1.5, "two-hump EI: the widest band of the family"),
+)}
+"""The shapers by the names the CLI and recipe meta use, each with its valid damping range."""
 
 
 def convolve(*shapers: Shaper) -> Shaper:
@@ -319,7 +350,7 @@ def for_modes(kind: str, omegas: ArrayLike, zetas: ArrayLike) -> Shaper:
     """A `kind` shaper ("zv", "zvd", "mzv", "ei", "2hei") for each mode, convolved together."""
     if kind not in SHAPERS:
         raise ValueError(f"unknown shaper {kind!r}; choose one of {', '.join(SHAPERS)}")
-    build = SHAPERS[kind]
+    build = SHAPERS[kind]  # refuses a mode's damping outside the design's range
     w = np.atleast_1d(np.asarray(omegas, dtype=float))
     z = np.broadcast_to(np.asarray(zetas, dtype=float), w.shape)
     return convolve(*(build(float(wi), float(zi)) for wi, zi in zip(w, z, strict=True)))

@@ -266,3 +266,27 @@ def test_time_scaling_a_shaped_recipe_is_refused():
     shaped = shape(trapezoid(0.6, 1.2, 0.3), zv(OMEGA, ZETA))
     with pytest.raises(ValueError, match="already shaped"):
         time_scaled(shaped, zv(OMEGA, ZETA))
+
+
+# -- the spec table ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind", sorted(SHAPERS))
+def test_every_shaper_holds_over_its_damping_range(kind):
+    spec = SHAPERS[kind]
+    for zeta in np.linspace(0.0, spec.max_zeta, 12):
+        shaper = spec(OMEGA, float(zeta))
+        assert len(shaper.amplitudes) == spec.impulses
+        assert all(a > 0 for a in shaper.amplitudes)
+        damped_period = 2 * math.pi / (OMEGA * math.sqrt(1 - zeta**2))
+        # The EI family's solved times move a little from the closed form's.
+        assert shaper.delay == pytest.approx(spec.delay_periods * damped_period, rel=0.1)
+
+
+@pytest.mark.parametrize("kind", sorted(SHAPERS))
+def test_a_damping_outside_the_range_is_refused_by_name(kind):
+    spec = SHAPERS[kind]
+    for zeta in (-0.01, spec.max_zeta + 0.01, math.nan):
+        with pytest.raises(ValueError, match=f"the {kind} shaper holds for damping ratios"):
+            spec(OMEGA, zeta)
+    with pytest.raises(ValueError, match=r"zeta = 0\.3; zv, zvd, mzv, ei hold there"):
+        for_modes("2hei", [OMEGA], [0.3])

@@ -174,7 +174,10 @@ def configure_profile(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--waypoint", action="append", default=[], metavar="TAU,SIGMA",
                         help="spline: at time TAU·duration be at SIGMA·distance (repeatable)")
     parser.add_argument("--levels", help="impulsive: comma-separated relative plateau levels")
-    parser.add_argument("--shaper", choices=sorted(SHAPERS), help="input shaper to apply")
+    shapers = "; ".join(f"{s.name}, {s.summary} ({s.impulses} impulses, {s.delay_periods:g}"
+                        f" damped periods, ζ ≤ {s.max_zeta:g})" for s in SHAPERS.values())
+    parser.add_argument("--shaper", choices=sorted(SHAPERS),
+                        help=f"input shaper to apply: {shapers}")
     parser.add_argument("--modes", type=int, default=1,
                         help="shape the first N sloshing modes (convolved shapers; default 1)")
     parser.add_argument("--time-scaled", action="store_true",
