@@ -8,10 +8,10 @@ processes see a consistent snapshot while the daemon writes. The schema version 
 
 from __future__ import annotations
 
-import os
 import sqlite3
 from pathlib import Path
 
+from labd.durability import fsync_directory
 from labd.journal.records import JournalError
 
 DB_NAME = "labd.db"
@@ -120,7 +120,7 @@ def connect(path: Path, *, read_only: bool = False) -> sqlite3.Connection:
         conn.close()
         raise
     if created:
-        _fsync_dir(path.parent)
+        fsync_directory(path.parent)
     return conn
 
 
@@ -146,12 +146,3 @@ def _migrate(conn: sqlite3.Connection, path: Path) -> None:
         if conn.in_transaction:
             conn.execute("ROLLBACK")
         raise
-
-
-def _fsync_dir(directory: Path) -> None:
-    # A new file's directory entry is only durable once the directory itself is synced.
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -22,6 +22,7 @@ from mcap_protobuf.schema import register_schema
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
+from labd.durability import fsync_directory
 from labd.recorder import metadata, topics
 from labd.recorder.naming import FINAL_SUFFIX, part_path
 
@@ -168,12 +169,3 @@ class TrialFile:
         if self._stream is None:
             raise RuntimeError(f"{self.part_path.name} was never opened")
         return self._stream
-
-
-def fsync_directory(directory: Path) -> None:
-    """Make a rename in `directory` durable."""
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -25,8 +25,9 @@ from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from labd.durability import fsync_directory
 from labd.recorder import metadata
-from labd.recorder.mcap_file import CHUNK_SIZE_BYTES, LIBRARY, PROFILE, fsync_directory
+from labd.recorder.mcap_file import CHUNK_SIZE_BYTES, LIBRARY, PROFILE
 from labd.recorder.naming import PART_SUFFIX, recovered_path, recovering_path
 
 log = structlog.get_logger("labd.recovery")
