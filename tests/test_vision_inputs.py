@@ -14,7 +14,7 @@ from pydantic import ValidationError
 
 from drivers.twin import RenderSpec, render_frame
 from labd.cli import main
-from labd.vision import FrameError, Roi, SurfaceExtractor, VisionConfig
+from labd.vision import FrameError, MeasuredRegion, SurfaceExtractor, VisionConfig
 
 GOOD = np.full((400, 1920), 100, dtype=np.uint8)
 
@@ -33,7 +33,7 @@ def test_frames_the_pipeline_cannot_take(frame: object, message: str) -> None:
 
 
 def test_roi_outside_the_frame() -> None:
-    config = VisionConfig(roi=Roi(x=100, y=0, width=1900, height=400))
+    config = VisionConfig(roi=MeasuredRegion(x=100, y=0, width=1900, height=400))
     with pytest.raises(FrameError, match=r"roi x=100.*outside the 1920×400 frame"):
         SurfaceExtractor(config).extract(GOOD)
 
@@ -72,7 +72,7 @@ def test_flat_field_of_the_wrong_size_is_refused() -> None:
 @given(st.text(max_size=40))
 def test_roi_parser_accepts_only_four_integers(text: str) -> None:
     try:
-        roi = Roi.parse(text)
+        roi = MeasuredRegion.parse(text)
     except (ValueError, ValidationError):
         return
     assert [roi.x, roi.y, roi.width, roi.height] == [int(p) for p in text.split(",")]
@@ -81,7 +81,7 @@ def test_roi_parser_accepts_only_four_integers(text: str) -> None:
 @given(st.tuples(st.integers(0, 5000), st.integers(0, 5000), st.integers(1, 5000),
                  st.integers(1, 5000)))
 def test_roi_round_trips_through_its_text(values: tuple[int, int, int, int]) -> None:
-    roi = Roi.parse(",".join(map(str, values)))
+    roi = MeasuredRegion.parse(",".join(map(str, values)))
     assert (roi.x, roi.y, roi.width, roi.height) == values
 
 

@@ -17,7 +17,9 @@ FrameIds = tuple[Annotated[int, Field(ge=0)], ...]
 
 
 class Roi(BaseModel):
-    """A region of interest on the sensor: top-left `x`, `y` and size `width` × `height` (px)."""
+    """A region of interest on the sensor, the window the camera reads out: top-left `x`, `y`
+    and size `width` × `height` (sensor px). (The part of a frame the vision measures is
+    `labd.vision.config.MeasuredRegion`.)"""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 

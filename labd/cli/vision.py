@@ -11,13 +11,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from labd.config import load_settings
-from labd.vision import FrameError, Roi, SurfaceExtractor
+from labd.vision import FrameError, MeasuredRegion, SurfaceExtractor
 
 
-def roi_argument(text: str) -> Roi:
+def roi_argument(text: str) -> MeasuredRegion:
     """`--roi X,Y,W,H` for argparse, with the validator's message on error."""
     try:
-        return Roi.parse(text)
+        return MeasuredRegion.parse(text)
     except ValueError as exc:  # pydantic's ValidationError is a ValueError too
         raise argparse.ArgumentTypeError(str(exc)) from None
 

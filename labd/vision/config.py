@@ -14,8 +14,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 _Frozen = ConfigDict(frozen=True, extra="forbid")
 
 
-class Roi(BaseModel):
-    """A rectangle of the frame in pixels: top-left corner (`x`, `y`) and size."""
+class MeasuredRegion(BaseModel):
+    """The part of a frame the vision measures, in the frame's pixels: top-left corner (`x`,
+    `y`) and size. (The camera's own region of interest, the window read off the sensor, is
+    `drivers.ids.config.Roi`; a frame is that window.)"""
 
     model_config = _Frozen
 
@@ -25,7 +27,7 @@ class Roi(BaseModel):
     height: int = Field(gt=0, description="rows (px)")
 
     @classmethod
-    def parse(cls, text: str) -> Roi:
+    def parse(cls, text: str) -> MeasuredRegion:
         """An ROI from `"X,Y,W,H"` (as the CLI takes it)."""
         parts = text.split(",")
         if len(parts) != 4:
@@ -104,7 +106,8 @@ class VisionConfig(BaseModel):
     model_config = _Frozen
 
     method: Literal["classic", "subpixel"] = "subpixel"
-    roi: Roi | None = Field(default=None, description="measured region; None = whole frame")
+    roi: MeasuredRegion | None = Field(default=None,
+                                       description="measured region; None = whole frame")
     axis_sign: Literal[1, -1] = 1
     pixel_size_m: float | None = Field(default=None, gt=0, allow_inf_nan=False)
     calibration_file: Path | None = None

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from labd.vision.config import Roi
+from labd.vision.config import MeasuredRegion
 
 
 class FrameError(ValueError):
     """A frame the pipeline cannot take at all (wrong type, dtype, shape, or ROI)."""
 
 
-def crop(frame: object, roi: Roi | None) -> NDArray[np.uint8]:
+def crop(frame: object, roi: MeasuredRegion | None) -> NDArray[np.uint8]:
     """The ROI of a Mono8 frame as a view (no copy); the whole frame when `roi` is None."""
     if not isinstance(frame, np.ndarray):
         raise FrameError(f"frame must be a numpy array, got {type(frame).__name__}")
