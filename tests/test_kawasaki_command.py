@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import select
 import socket
 import threading
 from collections.abc import AsyncIterator, Iterator
@@ -201,3 +202,84 @@ def test_server_answers_every_garbage_line_with_one_parseable_reply(emulator: Em
     assert replies[40].ok and replies[40].fields == ("PONG",) and replies[40].seq == 5
     assert not replies[41].ok and replies[41].code == ErrorCode.BAD_ARGUMENT
     assert replies[42].ok and replies[42].seq == 7
+
+
+@pytest.mark.parametrize("length", [255, 300, 4096, 10_000])
+def test_an_over_long_line_gets_exactly_one_reply_and_the_next_is_in_step(
+        emulator: Emulator, length: int) -> None:
+    """ERR 13 once, whatever the length and however the line is split into segments; the rest of
+    the line up to its LF is discarded, so the following request gets its own reply."""
+    long_line = b"LABD1 1 SET labd_trial " + b"9" * length + b"\n"
+    with socket.create_connection(emulator.command_address, timeout=2) as sock:
+        stream = sock.makefile("rb")
+        for start in range(0, len(long_line), 200):  # segments, as TCP may deliver them
+            sock.sendall(long_line[start:start + 200])
+        sock.sendall(b"LABD1 2 PING\n")
+        first, second = parse_reply(stream.readline()), parse_reply(stream.readline())
+        sock.sendall(b"LABD1 3 GET labd_trial\n")
+        third = parse_reply(stream.readline())
+    assert not first.ok and first.code == ErrorCode.TOO_LONG
+    assert second.ok and second.seq == 2 and second.fields == ("PONG",)
+    assert third.ok and third.seq == 3 and float(third.fields[1]) == 0  # the SET never ran
+
+
+class RecordingServer:
+    """A line server that answers PING after a pause and records whether another line had
+    already arrived when it answered: a client that pipelined would show up as an overlap."""
+
+    def __init__(self) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.address = self.server.getsockname()
+        self.lines: list[bytes] = []
+        self.overlaps = 0
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        client, _ = self.server.accept()
+        buffer = b""
+        while True:
+            while b"\n" not in buffer:
+                data = client.recv(4096)
+                if not data:
+                    return
+                buffer += data
+            line, buffer = buffer.split(b"\n", 1)
+            self.lines.append(line)
+            # wait long enough for a pipelined line to arrive before answering this one
+            if buffer or select.select([client], [], [], 0.05)[0]:
+                self.overlaps += 1
+            client.sendall(b"LABD1 " + line.split()[1] + b" OK PONG\n")
+
+    def close(self) -> None:
+        self.server.close()
+
+
+async def test_the_client_sends_one_request_at_a_time() -> None:
+    """AS's TCP_RECV returns whatever segment arrived, so two requests in flight could reach
+    labd_srv as one line: concurrent callers are serialised by the client."""
+    server = RecordingServer()
+    try:
+        async with CommandClient(*server.address, timeout=2.0, heartbeat_interval=60) as client:
+            await asyncio.gather(*(client.ping() for _ in range(6)))
+        assert len(server.lines) == 6 and server.overlaps == 0
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize(("command", "args", "match"), [
+    ("GET", ("Labd-trial",), "variable name"),
+    ("SET", ("labd_trial", "abc"), "number"),
+    ("PING", ("extra",), "argument"),
+    ("SET", ("labd_trial", "1" * 300), "longer than MAX_LINE"),
+])
+async def test_what_labd_srv_does_not_check_the_client_refuses_before_sending(
+        command: str, args: tuple[str, ...], match: str) -> None:
+    server = RecordingServer()
+    try:
+        async with CommandClient(*server.address, timeout=2.0, heartbeat_interval=60) as client:
+            with pytest.raises(ValueError, match=match):
+                await client.request(command, *args)
+            await client.ping()  # the link is still in step
+        assert [line.split()[2] for line in server.lines] == [b"PING"]
+    finally:
+        server.close()

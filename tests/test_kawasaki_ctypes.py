@@ -17,6 +17,7 @@ from drivers.kawasaki.faults import KrnxError
 from drivers.kawasaki.krnx import CompDataRejectedError, RtcInfo
 from drivers.kawasaki.krnx_codes import DRIVER_CYCLIC_KIND, KRNX_MAXAXES, CyclicKind, KrnxCode
 from drivers.kawasaki.krnx_ctypes import CtypesKrnx, TKrnxCurMotionDataEx, TKrnxPanelInfo
+from drivers.kawasaki.startup import check_controller, restore
 
 SOURCE = Path(__file__).parent / "krnx_fake" / "krnx_fake.c"
 
@@ -170,3 +171,15 @@ def test_bad_arguments_never_reach_the_library(library: Path) -> None:
 def test_missing_library_is_an_actionable_error(tmp_path: Path) -> None:
     with pytest.raises(KrnxError, match=r"robot\.libkrnx"):
         CtypesKrnx(tmp_path / "nope.so", "host")
+
+
+def test_start_up_checks_through_the_library(krnx: CtypesKrnx, library: Path) -> None:
+    raw = ctypes.CDLL(str(library))
+    raw.fake_last_mon_cmd.restype = ctypes.c_char_p
+    check = check_controller(krnx)
+    assert check.robot_name == "MC004N-A001" and check.axes == 6 and check.modstable_was_on
+    assert raw.fake_last_mon_cmd() == b"SW ZDBLREFFLT_MODSTABLE=OFF" and raw.fake_modstable() == 0
+    restore(krnx, check)
+    assert raw.fake_last_mon_cmd() == b"SW ZDBLREFFLT_MODSTABLE=ON" and raw.fake_modstable() == -1
+    with pytest.raises(KrnxError, match="AS error -1"):
+        krnx.exec_mon("NO SUCH COMMAND")

@@ -180,8 +180,8 @@ def test_a_controller_that_does_not_answer_is_a_clear_error_with_no_crash_and_no
     assert f"cannot connect to the controller at {controller.host}" in opened["message"]
     assert "krnx_Open returned KRNX_E_" in opened["message"]
     # after a failed open, every RT call fails cleanly (a code, not a crash), and so does close
-    for name in ("set_rtc_info", "old_comp_clear", "get_rtc_switch", "get_rtc_buffer_length",
-                 "get_cur_motion_data_ex", "close"):
+    for name in ("get_robot_name", "exec_mon", "set_rtc_info", "old_comp_clear", "get_rtc_switch",
+                 "get_rtc_buffer_length", "get_cur_motion_data_ex", "close"):
         assert steps[name]["ok"] is False and steps[name]["code"] < 0, name
     # what the library sent the stand-in: the AUX login connection on TCP 23, then the AS API
     # "connect" datagram on UDP 9101 and the RT API's on 9103

@@ -115,6 +115,14 @@ class KrnxApi(ABC):
                             f" 0x{sent:04X} (KRNX 0x{requested:04X}); missing {missing!r}")
 
     @abstractmethod
+    def get_robot_name(self, robot: int) -> str:
+        """krnx_GetRobotName: the arm's model name as the controller knows it (e.g. MC004N…)."""
+
+    @abstractmethod
+    def exec_mon(self, command: str) -> str:
+        """krnx_ExecMon: run an AS monitor command (TYPE …, SW …) and return what it printed."""
+
+    @abstractmethod
     def set_rtc_info(self, info: RtcInfo) -> None:
         """krnx_SetRtcInfo."""
 

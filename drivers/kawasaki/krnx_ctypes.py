@@ -153,6 +153,21 @@ class CtypesKrnx(KrnxApi):
     def version(self) -> str:
         return library_version(self.lib)
 
+    def get_robot_name(self, robot: int) -> str:
+        name = ctypes.create_string_buffer(64)  # krnx.h gives no size; AS names are short
+        check_return("krnx_GetRobotName",
+                     self._call("krnx_GetRobotName", self.cont_no, robot, name))
+        return name.value.decode("ascii", "replace").strip()
+
+    def exec_mon(self, command: str) -> str:
+        if not command.isascii() or not 0 < len(command) <= 250:
+            raise ValueError(f"monitor command {command!r} must be 1…250 ASCII characters")
+        output, as_err = ctypes.create_string_buffer(1024), c_int(0)
+        code = self._call("krnx_ExecMon", self.cont_no, command.encode("ascii"), output,
+                          len(output), ctypes.byref(as_err))
+        check_return("krnx_ExecMon", code, as_err.value, command)
+        return output.value.decode("ascii", "replace")
+
     def set_rt_cyclic_data_kind(self, kind: int) -> None:
         check_return("krnx_SetRtCyclicDataKind",
                      self._call("krnx_SetRtCyclicDataKind", self.cont_no, kind & 0xFFFF))

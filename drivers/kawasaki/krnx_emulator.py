@@ -110,6 +110,12 @@ class EmulatorKrnx(KrnxApi):
 
     # --- cold calls ----------------------------------------------------------------------
 
+    def get_robot_name(self, robot: int) -> str:
+        return str(self._request("get_robot_name", {"robot": robot}))
+
+    def exec_mon(self, command: str) -> str:
+        return str(self._request("exec_mon", {"command": command}))
+
     def set_rt_cyclic_data_kind(self, kind: int) -> None:
         with self._lock:
             self._request("set_rt_cyclic_data_kind", {"kind": kind})

@@ -38,6 +38,7 @@ from drivers.kawasaki.krnx import KrnxApi, RtcInfo
 from drivers.kawasaki.planning import StreamPlan, check_recipe, plan_stream, unit_axis
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.rt_process import ProcessKrnx
+from drivers.kawasaki.startup import ControllerCheck, check_controller, restore
 from drivers.kawasaki.streamer import Feedback, StepLimits, Streamer, StreamResult, StreamStatus
 from drivers.kawasaki.timing import TimingStats
 from plans.recipe import Limits, Recipe
@@ -71,6 +72,8 @@ class RobotConfig(BaseModel):
                                       description="wait for RTC_SW after RTC START (s)")
     home_timeout: float = Field(default=60.0, gt=0, le=600, description="HOME motion (s)")
     robot: int = Field(default=0, ge=0, le=7, description="KRNX robot number")
+    robot_model: str = Field(default="MC004N", min_length=1, max_length=15,
+                             description="krnx_GetRobotName must start with this")
     limits: Limits = Limits()
 
     def step_limits(self) -> StepLimits:
@@ -113,6 +116,7 @@ class Robot:
         self.krnx = krnx
         self.config = config or RobotConfig()
         unit_axis(self.config.axis)
+        self.controller: ControllerCheck | None = None  # set by connect()
 
     @classmethod
     def for_emulator(cls, emulator: Emulator, config: RobotConfig | None = None, *,
@@ -136,12 +140,22 @@ class Robot:
         await self.close()
 
     async def connect(self) -> None:
+        """Connect both channels, then check the arm (startup.check_controller)."""
         await self.command.connect()
         await asyncio.to_thread(self.krnx.open)
+        self.controller = await asyncio.to_thread(
+            check_controller, self.krnx, self.config.robot, self.config.robot_model)
 
     async def close(self) -> None:
         await self.command.close()
-        await asyncio.to_thread(self.krnx.close)
+        try:
+            if self.controller is not None:
+                await asyncio.to_thread(restore, self.krnx, self.controller)
+                self.controller = None
+        except KawasakiError as exc:  # the link may be the reason for closing
+            log.warning("kawasaki.close.restore_failed", error=str(exc))
+        finally:
+            await asyncio.to_thread(self.krnx.close)
 
     async def status(self) -> RobotStatus:
         return RobotStatus(await self.command.status(), await self.pose())

@@ -238,6 +238,12 @@ class ProcessKrnx(KrnxApi):
 
     # --- forwarded calls -----------------------------------------------------------------
 
+    def get_robot_name(self, robot: int) -> str:
+        return str(self._call("get_robot_name", robot))
+
+    def exec_mon(self, command: str) -> str:
+        return str(self._call("exec_mon", command))
+
     def set_rt_cyclic_data_kind(self, kind: int) -> None:
         self._call("set_rt_cyclic_data_kind", kind)
 

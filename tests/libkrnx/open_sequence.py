@@ -22,6 +22,8 @@ def main(library: str, host: str) -> None:
     krnx = CtypesKrnx(library, host)
     steps: list[tuple[str, Callable[[], object]]] = [
         ("open", krnx.open),
+        ("get_robot_name", lambda: krnx.get_robot_name(0)),
+        ("exec_mon", lambda: krnx.exec_mon("TYPE SWITCH(ZDBLREFFLT_MODSTABLE)")),
         ("set_rtc_info", lambda: krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=4))),
         ("set_rtc_comp_mask", lambda: krnx.set_rtc_comp_mask(0, 0b111111)),
         ("old_comp_clear", lambda: krnx.old_comp_clear(0)),

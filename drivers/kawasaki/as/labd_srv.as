@@ -9,6 +9,13 @@
 ; robot program runs, the robot is held (MC HOLD) and the connection is dropped; labd reconnects.
 ; Any socket error closes the socket and the program listens again.
 ;
+; Checks made here: the LABD1 tag, seq 1-4 decimal digits (ERR 10), the line length (ERR 13),
+; the command (ERR 11), no extra arguments (ERR 12), the RTC action and the labd_hbtmo range
+; (ERR 12), known variable names (ERR 31). Not made here, because AS has no cheap way to: the
+; variable name pattern and a numeric SET value (VAL() reads garbage as 0); the Python client
+; (protocol.make_request) refuses those before sending. TCP_RECV returns whatever segment has
+; arrived, so the client sends one request at a time and never a line over 254 bytes.
+;
 ; Not run on a controller by the author: check the switch names used in 'status' against the AS
 ; manual of your controller software before the first trial (see README, "Loading the AS programs").
 .PROGRAM labd_srv()
@@ -76,13 +83,37 @@
   .$arg1 = $DECODE(.$l, " ", 0)
   .$sp = $DECODE(.$l, " ", 1)
   .$arg2 = .$l
-  IF .$ver <> "LABD1" OR LEN($seq) == 0 OR LEN($seq) > 4 THEN
+  .digits = LEN($seq) > 0 AND LEN($seq) <= 4
+  FOR .i = 1 TO LEN($seq)
+    .c = ASC($MID($seq, .i, 1))
+    IF .c < 48 OR .c > 57 THEN
+      .digits = FALSE
+    END
+  END
+  IF .$ver <> "LABD1" OR NOT .digits THEN
     $seq = "0"
     $reply = "LABD1 0 ERR 10 expected LABD1 <seq> <COMMAND>"
     RETURN
   END
   $ok = "LABD1 " + $seq + " OK"
   $err = "LABD1 " + $seq + " ERR "
+  IF LEN($line) > 254 THEN
+    $reply = $err + "13 line is longer than 254 bytes"
+    RETURN
+  END
+  ; argument counts: GET and RTC take one, SET two (its value has no space), the rest none
+  .extra = FALSE
+  IF .$cmd == "GET" OR .$cmd == "RTC" THEN
+    .extra = LEN(.$arg1) == 0 OR LEN(.$arg2) > 0
+  ELSEIF .$cmd == "SET" THEN
+    .extra = LEN(.$arg2) == 0 OR INSTR(.$arg2, " ") > 0
+  ELSE
+    .extra = LEN(.$arg1) > 0
+  END
+  IF .extra THEN
+    $reply = $err + "12 wrong number of arguments for " + .$cmd
+    RETURN
+  END
   IF .$cmd == "PING" THEN
     $reply = $ok + " PONG"
   ELSEIF .$cmd == "STATUS" THEN
@@ -91,6 +122,7 @@
     CALL labd_where
   ELSEIF .$cmd == "RESET" THEN
     MC HOLD
+    TWAIT 0.2 ; the hold must take effect before the kill, as Kawasaki's ROS driver waits
     MC KILL
     labd_rtc = 0
     labd_busy = 0
@@ -123,6 +155,7 @@
       ; the arm stays where the last compensation put it; the next RTC START re-teaches
       ; #rtchome1 with HERE
       MC HOLD
+      TWAIT 0.2 ; as RESET
       MC KILL
       labd_rtc = 0
       $labd_prog = "-"
@@ -160,7 +193,7 @@
   ELSEIF NOT SWITCH(POWER) THEN
     $reply = $err + "20 motor power is off"
   ELSEIF TASK(1) == 1 THEN
-    $reply = $err + "21 a robot program is already running"
+    $reply = $err + "20 a robot program is already running"
   END
 .END
 

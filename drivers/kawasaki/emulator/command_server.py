@@ -69,19 +69,26 @@ class CommandServer(Listener):
 
     def _serve(self, client: socket.socket) -> None:
         buffer = b""
+        discarding = False  # inside an over-long line already answered: drop up to its LF
         try:
             while self._running:
                 data = client.recv(4096)
                 if not data:
                     return
                 buffer += data
+                if discarding:
+                    if b"\n" not in buffer:
+                        buffer = b""
+                        continue
+                    buffer = buffer.split(b"\n", 1)[1]
+                    discarding = False
                 while b"\n" in buffer:
                     line, buffer = buffer.split(b"\n", 1)
                     client.sendall(self._answer(line))
-                if len(buffer) > MAX_LINE:  # an over-long line: refuse it, resync at its end
+                if len(buffer) > MAX_LINE:  # an over-long line: one ERR 13, then resync at its LF
                     client.sendall(Reply(0, False, code=ErrorCode.TOO_LONG,
                                          message=f"line longer than {MAX_LINE} bytes").encode())
-                    buffer = b""
+                    buffer, discarding = b"", True
         except OSError:
             return
         finally:
@@ -118,6 +125,8 @@ class CommandServer(Listener):
         if command == "WHERE":
             return self._where()
         if command == "RESET":
+            model.hold()
+            time.sleep(model.config.hold_before_kill)  # labd_srv.as: MC HOLD, TWAIT 0.2, MC KILL
             model.reset()
         elif command == "ERESET":
             model.ereset()
@@ -139,6 +148,10 @@ class CommandServer(Listener):
             if args[0] == "START":
                 model.execute(RTC_PROGRAM)
             else:
+                # labd_srv.as: MC HOLD, TWAIT 0.2, MC KILL. The stream has ended and the arm is
+                # settling onto its last compensated pose, which the model's HOLD (a brake
+                # where the arm is now) would cut short, so only the wait is played here.
+                time.sleep(model.config.hold_before_kill)
                 model.rtc_stop()
         return []
 

@@ -38,6 +38,11 @@ class EmulatorConfig(BaseModel):
     max_lag: float = Field(default=0.25, gt=0, le=10,
                            description="behind its schedule by more than this (s), the controller"
                                        " restarts its clock instead of catching up")
+    robot_name: str = Field(default="MC004N-A001", pattern=r"^[A-Z0-9-]{1,15}$",
+                            description="what krnx_GetRobotName answers")
+    hold_before_kill: float = Field(default=0.2, ge=0, le=2,
+                                    description="RESET and RTC STOP: wait between MC HOLD and"
+                                                " MC KILL, as labd_srv.as does (s)")
     heartbeat_timeout: float = Field(default=2.0, gt=0, le=600,
                                      description="hold the robot after this long without a"
                                                  " command-channel message (s)")

@@ -6,6 +6,7 @@ cycle and the servers call the operations. Joint angles are rad; KRNX XYZOAT is 
 
 from __future__ import annotations
 
+import re
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -121,6 +122,8 @@ class ControllerModel:
         self.heartbeat_armed = False
         self.last_command_ns = 0
         self.rtc_start_pose: Pose | None = None
+        # AS system switches the driver reads and sets through krnx_ExecMon (TYPE SWITCH, SW)
+        self.switches: dict[str, bool] = {"ZDBLREFFLT_MODSTABLE": True}
         # ticks the emulator's thread owes after a host stall (set by the Emulator): samples that
         # the real controller, whose clock never stalls, would already have applied
         self.ticks_owed: Callable[[], int] = lambda: 0
@@ -258,6 +261,23 @@ class ControllerModel:
                 self.raise_error(EmulatorError.RTC_FIFO_OVERFLOW)
                 return
             self.fifo.append((seq, comp))
+
+    def monitor(self, command: str) -> str:
+        """The few AS monitor commands the driver sends (krnx_ExecMon); others are refused.
+        AS prints a switch as -1 (ON) or 0 (OFF)."""
+        with self.lock:
+            if match := re.fullmatch(r"TYPE SWITCH\((\w+)\)", command):
+                if match[1] not in self.switches:
+                    raise RefusedError(f"{command}: no such switch")
+                return f"{-int(self.switches[match[1]])}\r\n"
+            if match := re.fullmatch(r"SW (\w+)=(ON|OFF)", command):
+                if match[1] not in self.switches:
+                    raise RefusedError(f"{command}: no such switch")
+                self.switches[match[1]] = match[2] == "ON"
+                return ""
+            if re.fullmatch(r"TYPE SYSDATA\(ZROB\.NOWAXIS,1\)", command):
+                return f"{AXES}\r\n"
+            raise RefusedError(f"{command}: not a monitor command this emulator knows")
 
     def command_seen(self, now_ns: int) -> None:
         with self.lock:

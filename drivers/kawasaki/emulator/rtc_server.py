@@ -223,6 +223,10 @@ class RtcServer(Listener):
             self.cyclic_kind = kind
         elif op == "get_rt_cyclic_data_kind":
             return [self.cyclic_kind, self.cyclic_kind]
+        elif op == "get_robot_name":
+            return m.config.robot_name
+        elif op == "exec_mon":
+            return m.monitor(str(args["command"]))
         elif op == "set_rtc_info":
             m.set_rtc_info(int(args["cyc"]), int(args["buf"]), int(args["interpolation"]))
         elif op == "set_rtc_comp_mask":
