@@ -18,6 +18,7 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from drivers.kawasaki.emulator import EmulatorConfig
 from labd.api.client import Subscriber
 from labd.recorder.topics import (
     CAMERA_IMAGE,
@@ -92,9 +93,10 @@ def test_a_campaign_completes_and_every_file_reads_back(tmp_path: Path) -> None:
         # One feedback per cycle; the first cycles fill the 8-deep FIFO several samples at once.
         assert len(trial["messages"][ROBOT_FEEDBACK]) >= n - 8
 
-        # Frames at 180 fps over the motion and the tail, give or take start-up and drops.
+        # Frames at 180 fps over the motion, RTC STOP (MC HOLD, 0.2 s, MC KILL) and the tail,
+        # give or take start-up and drops.
         image_times = np.array(trial["messages"][CAMERA_IMAGE])
-        expected = 180 * (recipe.duration + recipe.settle_s)
+        expected = 180 * (recipe.duration + EmulatorConfig().hold_before_kill + recipe.settle_s)
         assert 0.6 * expected <= image_times.size <= 1.2 * expected
         assert np.median(np.diff(image_times)) / 1e9 == pytest.approx(1 / 180, rel=0.05)
         _, first = trial["images"][0]
