@@ -90,8 +90,8 @@ def test_a_campaign_completes_and_every_file_reads_back(tmp_path: Path) -> None:
         direction = -1.0 if result["details"]["mirrored"] else 1.0  # the trial as it ran
         assert np.allclose([m["s"] for m in setpoints], direction * recipe.arrays[0])
         assert len(trial["messages"][MODEL_ETA]) == n + tail
-        # One feedback per cycle; the first cycles fill the 8-deep FIFO several samples at once.
-        assert len(trial["messages"][ROBOT_FEEDBACK]) >= n - 8
+        # One feedback per cycle and one sample per cycle, then the FIFO drains.
+        assert len(trial["messages"][ROBOT_FEEDBACK]) >= n
 
         # Frames at 180 fps over the motion, RTC STOP (MC HOLD, 0.2 s, MC KILL) and the tail,
         # give or take start-up and drops.
