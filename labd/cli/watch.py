@@ -31,6 +31,7 @@ from plans.recipe import Recipe
 FINISHED_STATES = ("done", "failed", "aborted", "interrupted")
 LAST_PEAKS = 3
 POLL_S = 0.5
+REPLY_TIMEOUT_S = 5.0
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -195,7 +196,8 @@ class CampaignWatch:
 
 def watch_command(args: argparse.Namespace) -> int:
     model = load_settings(args.config).msd_model()
-    with connect(args) as labd:
+    # A status reply takes milliseconds: a daemon silent for seconds has gone away.
+    with connect(args, timeout_s=REPLY_TIMEOUT_S) as labd:
         watch = CampaignWatch(labd, model)
         last_line = ""
         while True:
