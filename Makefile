@@ -11,6 +11,8 @@ STAMP := $(VENV)/.installed
 # The service tests check the unit with systemd-analyze, installed likewise. The KRNX tests
 # compile a fake libkrnx and a layout probe against the vendor's krnx.h with gcc, likewise. The
 # Optuna test starts a real PostgreSQL server (Debian's package, binaries in /usr/lib/postgresql).
+# The report test opens the HTML report in Debian's headless chromium (Playwright drives the
+# system browser; `playwright install` is never run).
 $(STAMP): pyproject.toml
 	@command -v cc >/dev/null || command -v gcc >/dev/null || \
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc libc6-dev >/dev/null)
@@ -20,6 +22,8 @@ $(STAMP): pyproject.toml
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null)
 	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || \
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null)
+	@test -x /usr/bin/chromium && test -x /usr/bin/chromedriver || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null)
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,train]'
