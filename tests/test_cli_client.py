@@ -22,6 +22,7 @@ from labd.api import Client
 from labd.cli import main as labd
 from labd.cli.exits import ExitCode
 from labd.cli.watch import CampaignWatch, Snapshot, format_duration, trial_time_s
+from labd.config import load_settings
 from labd.journal import Journal, TrialResult
 from plans.campaign import SettleRule
 from plans.models import EXAMPLE_TANK, MSDModel
@@ -314,9 +315,8 @@ def test_watch_json_until_idle(api: Client, capsys: pytest.CaptureFixture[str]) 
 
 def test_the_cli_starts_without_the_heavy_libraries() -> None:
     """`labd status` must answer fast: importing the CLI may not pull in the solvers."""
-    probe = ("import sys, labd.cli; print(sorted(m for m in ('scipy.interpolate',"
-             " 'scipy.optimize', 'scipy.special', 'drivers.ids.synthetic')"
-             " if m in sys.modules))")
+    probe = ("import sys, labd.cli; print(sorted(m for m in ('scipy', 'casadi', 'clarabel',"
+             " 'plans.ocp.plan', 'drivers.ids.synthetic') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True).stdout
     assert out.strip() == "[]"
@@ -325,3 +325,13 @@ def test_the_cli_starts_without_the_heavy_libraries() -> None:
 def test_durations_read_plainly() -> None:
     assert [format_duration(s) for s in (0.4, 59.6, 61, 3725)] == [
         "0 s", "1 min 00 s", "1 min 01 s", "1 h 02 min"]
+
+
+def test_config_paths_are_absolute(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A trial's `file_path` is under `paths.data_dir`: relative paths are resolved at load."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("LABD_PATHS__DATA_DIR", "runs/data")
+    monkeypatch.delenv("STATE_DIRECTORY", raising=False)
+    paths = load_settings().paths
+    assert paths.data_dir == tmp_path.resolve() / "runs" / "data"
+    assert paths.state_dir == tmp_path.resolve() / "state"

@@ -18,9 +18,26 @@ probes, bisection), `fixed_time`, `time_optimal`, `hybrid`, `dynamics` and `shoo
 `mixing`, `baseline` (the seed's method), `result` (verification and the Recipe), `plan`.
 """
 
+from typing import TYPE_CHECKING, Any
+
 from plans.ocp.errors import InfeasibleError, PlanningError, SolverError
-from plans.ocp.plan import plan
 from plans.ocp.problem import CostWeights, Goal, OCPProblem
+
+if TYPE_CHECKING:
+    from plans.ocp.plan import plan
+
+
+def __getattr__(name: str) -> Any:
+    # `plan` brings the solvers (Clarabel, CasADi, scipy.sparse), a second of imports: it loads
+    # on first use, so describing a problem or listing the goals (every `labd` command builds
+    # its parser with them) does not pay for it.
+    if name == "plan":
+        from plans.ocp.plan import plan as planner
+
+        globals()["plan"] = planner  # the import just bound the submodule to this name
+        return planner
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["CostWeights", "Goal", "InfeasibleError", "OCPProblem", "PlanningError",
            "SolverError", "plan"]
