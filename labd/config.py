@@ -107,6 +107,17 @@ class RecorderConfig(BaseModel):
                                           "trial's expected size; short of it the run pauses")
 
 
+class DatasetsConfig(BaseModel):
+    """Where `labd dataset build` reads trial files: a local process pool of `workers`, or the
+    workers of the Dask distributed cluster at `scheduler`."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    scheduler: str | None = Field(default=None, pattern=r"^(tcp|tls)://[^\s]+:\d+$",
+                                  description="Dask scheduler address, e.g. tcp://host:8786")
+    workers: int = Field(default=2, ge=1, le=256, description="local pool processes")
+
+
 class LogConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -160,6 +171,7 @@ class Settings(BaseSettings):
     recorder: RecorderConfig = RecorderConfig()
     api: ApiConfig = ApiConfig()
     mqtt: MqttConfig = MqttConfig()
+    datasets: DatasetsConfig = DatasetsConfig()
     log: LogConfig = LogConfig()
 
     @model_validator(mode="after")

@@ -38,8 +38,9 @@ class Mix(BaseModel):
     """Shares of each kind in a campaign; they are normalised, so they need not sum to 1.
 
     The seed mix is 60 % industrial and 40 % optimised, the optimised ones mostly slosh
-    minimisation as in the seed (§2.3). With 9,822 trials that is about 3,900 optimised ones, of
-    which a dataset keeps about 1,000 for validation (seed §4.2).
+    minimisation as in the seed (§2.3). Mixing solutions are few: each is a non-convex IPOPT
+    solve of 5–15 s (a slosh QP takes 0.1–0.3 s). With 9,822 trials that is about 3,900
+    optimised ones, of which a dataset keeps about 1,000 for validation (seed §4.2).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
@@ -49,10 +50,10 @@ class Mix(BaseModel):
     harmonic: float = Field(default=0.14, ge=0, allow_inf_nan=False)
     spline: float = Field(default=0.14, ge=0, allow_inf_nan=False)
     zv: float = Field(default=0.06, ge=0, allow_inf_nan=False)
-    min_slosh: float = Field(default=0.30, ge=0, allow_inf_nan=False, alias="ocp.min_slosh")
-    time_optimal: float = Field(default=0.06, ge=0, allow_inf_nan=False,
+    min_slosh: float = Field(default=0.33, ge=0, allow_inf_nan=False, alias="ocp.min_slosh")
+    time_optimal: float = Field(default=0.05, ge=0, allow_inf_nan=False,
                                 alias="ocp.time_optimal")
-    mixing: float = Field(default=0.04, ge=0, allow_inf_nan=False, alias="ocp.mixing")
+    mixing: float = Field(default=0.02, ge=0, allow_inf_nan=False, alias="ocp.mixing")
 
     @model_validator(mode="after")
     def _not_empty(self) -> Mix:
@@ -108,7 +109,7 @@ class Ranges:
     duration: tuple[float, float] = (0.6, 3.0)
     eta_max: tuple[float, float] = (0.003, 0.010)
     mixing_distance: tuple[float, float] = (0.05, 0.3)
-    mixing_duration: tuple[float, float] = (0.8, 2.0)
+    mixing_duration: tuple[float, float] = (0.8, 1.0)
 
 
 DEFAULT_RANGES: Final = Ranges()
