@@ -140,17 +140,21 @@ def test_eta_follows_the_twins_truth_within_the_vision_error(recorded, built) ->
     """The exact truth is not in the file. The daemon compares every frame with it (the
     trial's `vision_error_rms_m`), and the dataset's η is those frames read linearly between
     neighbours (checked sample for sample above), so the dataset's error is the vision's plus
-    the interpolation's: bounded here by the frames' curvature, |η''|·Δt²/8 for Δt = 1/180 s."""
+    the interpolation's, bounded by the frames' curvature, |η''|·Δt²/8 for Δt = 1/180 s: in
+    RMS that is below the vision's own error."""
     order = np.argsort([str(p) for p in recorded["files"]])
     for row, index in enumerate(order):
         assert recorded["results"][index]["details"]["vision_error_rms_m"] < 2e-5
-        frames = sorted((t, m["eta_m"]) for t, m in _messages(recorded["files"][index])[SLOSH_ETA]
-                        if m["ok"])
+        frames = sorted((t, m["frame_id"], m["eta_m"])
+                        for t, m in _messages(recorded["files"][index])[SLOSH_ETA] if m["ok"])
         t = np.array([f[0] for f in frames]) / 1e9
-        eta = np.array([f[1] for f in frames])
-        curvature = np.abs(np.diff(eta, 2)) / np.diff(t)[1:] ** 2  # |η''| between frames (m/s²)
-        interpolation = float(np.max(curvature)) * (1 / 180) ** 2 / 8 if curvature.size else 0
-        assert interpolation < 2e-4  # 0.2 mm at most; a 3 Hz, 10 mm wave gives 30 µm
+        ids = np.array([f[1] for f in frames])
+        eta = np.array([f[2] for f in frames])
+        run = (ids[2:] - ids[:-2]) == 2  # three consecutive frames
+        curvature = np.abs(np.diff(eta, 2))[run] / ((t[2:] - t[:-2])[run] / 2) ** 2  # m/s²
+        interpolation = curvature * (1 / 180) ** 2 / 8  # linear interpolation's error bound (m)
+        assert interpolation.size > 0
+        assert np.sqrt(np.mean(interpolation**2)) < 2e-5  # as small as the vision's error
         assert np.count_nonzero(built["mask"][row]) > 0
 
 
