@@ -21,6 +21,7 @@ from drivers.kawasaki.robot import RobotConfig
 from drivers.twin.liquid import LiquidTruthConfig
 from labd.api.sockets import ApiConfig
 from labd.recorder.modes import ImageRecording
+from labd.report.config import ReportConfig
 from labd.scheduler.placement import RepositionConfig, Workspace
 from labd.telemetry.config import MqttConfig
 from labd.vision.config import QualityLimits, SubpixelTuning, VisionConfig
@@ -172,6 +173,7 @@ class Settings(BaseSettings):
     api: ApiConfig = ApiConfig()
     mqtt: MqttConfig = MqttConfig()
     datasets: DatasetsConfig = DatasetsConfig()
+    report: ReportConfig = ReportConfig()
     log: LogConfig = LogConfig()
 
     @model_validator(mode="after")

@@ -30,6 +30,7 @@ from labd.journal import AsyncJournal, Journal
 from labd.logs import configure_logging
 from labd.recorder import Recorder
 from labd.recorder.naming import PART_SUFFIX, RECOVERED_SUFFIX
+from labd.report.hook import CampaignReports
 from labd.scheduler.disk import DiskBudget, MiB
 from labd.scheduler.engine import RunEngine
 from labd.scheduler.frames import FramePump
@@ -154,7 +155,9 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
                 pump.attach(EtaPublisher(events))
             publish = reporting(notifier, events.publish)
             ctx = _trial_context(settings, station, recorder, publish, monitor, pump)
-            engine = RunEngine(journal, ctx, publish)
+            reports = (CampaignReports(settings.paths.state_dir, settings.paths.data_dir)
+                       if settings.report.on_campaign_end else None)
+            engine = RunEngine(journal, ctx, publish, on_campaign_end=reports)
             handlers = Handlers(journal, engine, model=ctx.model, limits=settings.limits,
                                 workspace=settings.scheduler.workspace, events=events)
             server = ApiServer(handlers, router, guard=sockets.guard,
@@ -192,6 +195,8 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
                 log.error("daemon.task_failed", task=name, error=repr(error), exc_info=error)
             if pump is not None:
                 pump.close()
+            if reports is not None:
+                await reports.wait()
         await recorder.shutdown()
         sockets.close()
         return 1 if failures else 0

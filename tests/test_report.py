@@ -24,8 +24,9 @@ from labd.cli import main
 from labd.journal import Journal
 from labd.journal.results import summaries, trial_lines
 from labd.recorder import topics
-from labd.report import from_files, from_journal, write_report
+from labd.report.campaign import from_files, from_journal
 from labd.report.trial_file import FileState, read_trial_file
+from labd.report.writer import write_report
 from tests.report_campaign import BRIGHT, DARK, Recorded, write_campaign
 
 TRIALS = 7

@@ -2,7 +2,8 @@
 
 It starts `labd run` in simulation as a child process (emulated controller, synthetic camera,
 live vision) with its state, data and sockets in one folder, submits the demo campaign over
-ZeroMQ, follows it, prints one summary row per trial and stops the daemon with SIGTERM.
+ZeroMQ, follows it, prints one summary row per trial, stops the daemon with SIGTERM, and writes
+the campaign's HTML report (`<dir>/report.html`), printing its path.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any
 
 from labd.api.client import Client, RemoteError
 from labd.cli.client import progress_bar, submission
+from labd.journal import DB_NAME, Journal
 
 REPO_CAMPAIGN = Path(__file__).resolve().parents[2] / "recipes" / "campaigns" / "demo.toml"
 FINAL_STATES = ("done", "failed", "aborted", "interrupted")
@@ -47,7 +49,10 @@ def daemon_environment(folder: Path) -> dict[str, str]:
             "LABD_API__ENDPOINT": f"ipc://{folder / 'api.sock'}",
             "LABD_API__EVENTS_ENDPOINT": f"ipc://{folder / 'events.sock'}",
             "LABD_ROBOT__DRIVER": "emulator",
-            "LABD_CAMERA__DRIVER": "synthetic"}
+            "LABD_CAMERA__DRIVER": "synthetic",
+            # the demo writes the report itself, once the daemon is stopped (one at a time on
+            # a 2-core machine), and prints where it is
+            "LABD_REPORT__ON_CAMPAIGN_END": "false"}
 
 
 def wait_for_daemon(client: Client, process: subprocess.Popen[bytes], timeout_s: float) -> None:
@@ -129,6 +134,7 @@ def demo_command(args: argparse.Namespace) -> int:
             added = labd.add(**params)
             labd.call("queue.start")
             ids = added["item_ids"]
+            campaign_id = added["campaign_id"]
             print(f"labd demo: campaign {args.campaign.name} queued, {len(ids)} trials")
             finished = _follow(labd, ids, process, args.timeout)
             print_summary(summary_rows(labd, ids))
@@ -144,7 +150,19 @@ def demo_command(args: argparse.Namespace) -> int:
                 process.kill()
     print(f"\nMCAP files: {folder / 'data'} (open them in Foxglove); journal: "
           f"{folder / 'state' / 'labd.db'}")
+    print(f"report: {write_demo_report(folder, campaign_id)}")
     return 0 if finished else 1
+
+
+def write_demo_report(folder: Path, campaign_id: int) -> Path:
+    """The campaign's report at `<folder>/report.html` (drawn here: matplotlib is imported only
+    now, so the demo starts as fast as any command)."""
+    from labd.report.campaign import from_journal
+    from labd.report.writer import write_report
+
+    with Journal(folder / "state" / DB_NAME, read_only=True) as journal:
+        campaigns = from_journal(journal, [campaign_id])
+    return write_report(campaigns, folder / "report.html", title="labd demo campaign")
 
 
 def _follow(labd: Client, ids: list[int], process: subprocess.Popen[bytes],

@@ -14,7 +14,8 @@ from pathlib import Path
 from labd.cli.results import parse_since
 from labd.config import load_settings
 from labd.journal import DB_NAME, Journal
-from labd.report import from_files, from_journal, write_report
+from labd.report.campaign import from_files, from_journal
+from labd.report.writer import write_report
 
 
 def register(commands: argparse._SubParsersAction) -> None:

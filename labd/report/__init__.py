@@ -1,28 +1,5 @@
 """Campaign reports: one self-contained HTML file of figures and tables per report.
 
-`write_report` is what `labd report`, `labd demo` and the daemon's end-of-campaign hook call.
+Light on purpose: `labd.report.config` is read at start-up by every command, so matplotlib is
+only imported by the modules that draw (`labd.report.writer` and below).
 """
-
-from __future__ import annotations
-
-import os
-from collections.abc import Sequence
-from pathlib import Path
-
-from labd.report.campaign import CampaignReport, from_files, from_journal
-from labd.report.page import Page
-
-__all__ = ["CampaignReport", "from_files", "from_journal", "write_report"]
-
-
-def write_report(campaigns: Sequence[CampaignReport], out: str | Path, *,
-                 title: str = "labd campaign report") -> Path:
-    """Write the report to `out` (written beside it first, then renamed, so a reader never
-    sees half a file); returns the path."""
-    out = Path(out).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    text = Page(campaigns, report_dir=out.parent, title=title).html()
-    scratch = out.with_name(out.name + ".tmp")
-    scratch.write_text(text, encoding="utf-8")
-    os.replace(scratch, out)
-    return out

@@ -50,7 +50,8 @@ class Series:
 
 @dataclass(frozen=True)
 class PeakFrame:
-    """The camera frame nearest the measured η's peak, with the fitted surface line (ROI px)."""
+    """The stored camera frame nearest the measured η's peak (the peak's own frame when it was
+    kept whole), with that frame's fitted surface line (frame px)."""
 
     t: float
     frame_id: int
@@ -196,19 +197,32 @@ def _feedback_motion(setpoints: list[tuple[int, dict[str, Any]]],
             "a": Series(t, np.gradient(velocity, t))}
 
 
+PEAK_SEARCH_NS = 100_000_000
+"""How far from the peak of |η| a stored frame may be (ns): in `band` or `decimate` recording
+mode not every frame is kept whole, so the report shows the nearest one that is."""
+
+
 def _peak_frame(reader: Any, trial: TrialFile,
                 etas: list[tuple[int, dict[str, Any]]]) -> PeakFrame | None:
-    ok = [(t, m) for t, m in etas if m.get("ok") and "eta_m" in m]
+    ok = {t: m for t, m in etas if m.get("ok") and "eta_m" in m}
     if not ok:
         return None
-    log_time, best = max(ok, key=lambda row: abs(row[1]["eta_m"]))
+    peak_time = max(ok, key=lambda t: abs(ok[t]["eta_m"]))
+    best: tuple[int, Any] | None = None
     for _schema, _channel, message in reader.iter_messages(
-            topics=[topics.CAMERA_IMAGE], starting_at=log_time, ending_at=log_time):
-        image = RawImage()
-        image.ParseFromString(message.data)
-        pixels = np.frombuffer(image.data, dtype=np.uint8)
-        pixels = pixels.reshape(image.height, image.step)[:, :image.width]
-        return PeakFrame(t=(log_time - trial.t0_ns) / 1e9, frame_id=best["frame_id"],
-                         image=pixels, image_slope=best.get("image_slope"),
-                         intercept_px=best.get("intercept_px"), eta_m=best["eta_m"])
-    return None
+            topics=[topics.CAMERA_IMAGE], starting_at=peak_time - PEAK_SEARCH_NS,
+            ending_at=peak_time + PEAK_SEARCH_NS):
+        distance = abs(message.log_time - peak_time)
+        if message.log_time in ok and (best is None or distance < best[0]):
+            best = (distance, message)
+    if best is None:
+        return None
+    message = best[1]
+    fit = ok[message.log_time]
+    image = RawImage()
+    image.ParseFromString(message.data)
+    pixels = np.frombuffer(image.data, dtype=np.uint8)
+    pixels = pixels.reshape(image.height, image.step)[:, :image.width]
+    return PeakFrame(t=(message.log_time - trial.t0_ns) / 1e9, frame_id=fit["frame_id"],
+                     image=pixels, image_slope=fit.get("image_slope"),
+                     intercept_px=fit.get("intercept_px"), eta_m=fit["eta_m"])

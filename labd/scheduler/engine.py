@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
+from collections.abc import Callable
 from typing import Any, Literal
 
 import structlog
@@ -35,10 +36,12 @@ IDLE_POLL_S = 0.2
 class RunEngine:
     """Runs the queue; implements `labd.control.RunControl`."""
 
-    def __init__(self, journal: AsyncJournal, ctx: TrialContext, publish: Publish) -> None:
+    def __init__(self, journal: AsyncJournal, ctx: TrialContext, publish: Publish, *,
+                 on_campaign_end: Callable[[int, str], None] | None = None) -> None:
         self._journal = journal
         self._ctx = ctx
         self._publish = publish
+        self._on_campaign_end = on_campaign_end
         self.state: EngineState = "idle"
         self.reason: str | None = None
         self._runner: TrialRunner | None = None
@@ -192,6 +195,10 @@ class RunEngine:
         self.last_result = outcome.result.model_dump(mode="json", exclude={"details"})
         await self._journal.run(Journal.finish, item_id, outcome.result, requeue=outcome.requeue,
                                 retry=outcome.retry)
+        if self._on_campaign_end is not None:
+            campaign = await self._journal.run(Journal.campaign, campaign_id)
+            if campaign.state == "done":
+                self._on_campaign_end(campaign_id, campaign.name)
         if outcome.fault is not None:
             reason = (str(outcome.fault) if isinstance(outcome.fault, DiskError)
                       else f"trial {item_id} faulted: {outcome.fault}")
