@@ -290,6 +290,12 @@ def configure_optimal(parser: argparse.ArgumentParser) -> None:
                         help="optimise through a ZV shaper of the first mode (seed §4.4)")
     parser.add_argument("--weights", metavar="ETA,RATE,JERK",
                         help="weights of the slosh cost J (default 1,0.1,0.001)")
+    parser.add_argument("--model", type=Path, metavar="MODEL.onnx",
+                        help="plan on this learned model (`labd model train`), goals time and "
+                             "slosh: fixed-point iteration for a tuning model, sequential "
+                             "convex programming for a residual or black-box one")
+    parser.add_argument("--compare", type=Path, nargs="+", default=[], metavar="MODEL.onnx",
+                        help="with --model: also report these models' predicted peak")
     parser.add_argument("--name", help="recipe name (default: from the goal and duration)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("-o", "--output", type=Path, help="write the recipe JSON here")
@@ -314,6 +320,10 @@ def optimal_command(args: argparse.Namespace) -> int:
             hybrid=args.hybrid, weights=weights, limits=limits_from_args(args), model=model)
     except ValidationError as exc:
         raise ValueError(f"invalid optimal-control request: {concise(exc)}") from None
+    if args.model is not None:
+        return learned_optimal(problem, args)
+    if args.compare:
+        raise ValueError("--compare needs --model (the learned model to plan on)")
     recipe = ocp.plan(problem, name=args.name)
     summary = summarize(recipe, model)
     summary["solver"] = {key: recipe.meta[key] for key in
@@ -324,6 +334,36 @@ def optimal_command(args: argparse.Namespace) -> int:
         print(f"  {solver['solver']}: {solver['status']}, {solver['iterations']} iterations, "
               f"{solver['solve_time_s']:.3f} s, objective {solver['objective']:.6g}")
     save_if_asked(recipe, args.output)
+    return 0
+
+
+def learned_optimal(problem: ocp.OCPProblem, args: argparse.Namespace) -> int:
+    """`labd plan optimal --model`: plan on a learned model, report its iterations and every
+    model's predicted peak for the final profile."""
+    # Imported here: onnxruntime is heavy, and only this path needs it.
+    from plans.models.learned import LearnedModel
+    from plans.ocp.learned import plan_on_learned
+
+    station = {"tank": problem.model.tank, "fluid": problem.model.fluid, "dt": problem.dt}
+    model = LearnedModel.load(args.model, **station)
+    compare = tuple(LearnedModel.load(path, **station) for path in args.compare)
+    result = plan_on_learned(problem, model, name=args.name, compare=compare)
+    summary = summarize(result.recipe, problem.model)
+    summary["learned"] = {"model": model.name, "architecture": model.card.architecture,
+                          "method": result.method, "converged": result.converged,
+                          "iterations": len(result.iterations),
+                          "planning_time_s": result.planning_time_s,
+                          "predicted_peaks_m": result.peaks_m}
+    print_summary(summary, as_json=args.json)
+    if not args.json:
+        learned = summary["learned"]
+        print(f"  planned on {model.name} ({model.card.architecture}): {result.method}, "
+              f"{learned['iterations']} iterations, "
+              f"{'converged' if result.converged else 'NOT converged'}, "
+              f"{result.planning_time_s:.2f} s")
+        for name, peak in result.peaks_m.items():
+            print(f"  predicted peak |η| by {name}: {peak * 1e3:.2f} mm")
+    save_if_asked(result.recipe, args.output)
     return 0
 
 

@@ -9,6 +9,7 @@ violation anywhere raises SolverError, so a recipe that breaks a constraint is n
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,10 +97,15 @@ def mixing_rate(problem: OCPProblem, acc: FloatArray) -> float:
 
 
 def to_recipe(problem: OCPProblem, acc: FloatArray, report: SolveReport,
-              name: str | None = None) -> Recipe:
+              name: str | None = None, *,
+              planned_on: Callable[[FloatArray], FloatArray] | None = None,
+              extra_meta: dict[str, JsonValue] | None = None) -> Recipe:
     """Verify the motion `acc` (m/s², on the problem's grid) and return it as a Recipe.
 
-    Raises SolverError if the motion breaks any constraint once re-simulated.
+    `planned_on` is the model the motion was planned on when it is not the problem's own (a
+    learned one): it maps the accelerations followed by the settle window at rest to η (m), and
+    it is then what eta_max is checked against. Raises SolverError if the motion breaks any
+    constraint once re-simulated.
     """
     dt = problem.dt
     a = hit_endpoints(acc, dt, problem.distance)
@@ -107,13 +113,15 @@ def to_recipe(problem: OCPProblem, acc: FloatArray, report: SolveReport,
     # The ends are already exact to rounding (~1e-17); state them exactly, as rest and the goal.
     v[-1], s[-1] = 0.0, problem.distance
     predicted = predict_eta(problem, a)
+    checked = predicted.eta if planned_on is None else planned_on(
+        np.concatenate([a, np.zeros(problem.settle_samples)]))
     if problem.eta_max is not None:
-        over = np.flatnonzero(np.abs(predicted.eta) > problem.eta_max + ETA_TOLERANCE)
+        over = np.flatnonzero(np.abs(checked) > problem.eta_max + ETA_TOLERANCE)
         if over.size:
             k = int(over[0])
             raise SolverError(
                 f"{report.solver} returned a motion whose re-simulated η[{k}] = "
-                f"{predicted.eta[k]:.6g} m exceeds eta_max = {problem.eta_max:g} m; "
+                f"{checked[k]:.6g} m exceeds eta_max = {problem.eta_max:g} m; "
                 "no recipe emitted")
     duration = (len(a) - 1) * dt
     meta: dict[str, JsonValue] = {
@@ -132,6 +140,7 @@ def to_recipe(problem: OCPProblem, acc: FloatArray, report: SolveReport,
         "duration_s": duration,
         **report.details,
         **(hybrid.describe(problem, len(a) - 1) if problem.hybrid else {}),
+        **(extra_meta or {}),
     }
     label = name or f"ocp-{problem.goal}-{round(duration * 1000)}ms"
     try:
