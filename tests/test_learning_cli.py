@@ -43,7 +43,7 @@ def test_train_then_evaluate_prints_table_1_and_writes_the_trials(data: Path, tm
     assert main(["model", "evaluate", summary["model"], "--data", str(data), "--split",
                  "validation", "--csv", str(table_csv)]) == 0
     printed = capsys.readouterr().out
-    assert "analytic" in printed and "res-test" in printed and "RMSE" in printed
+    assert "analytic" in printed and "res-test" in printed and "rmse" in printed
     rows = list(csv.DictReader(table_csv.open()))
     n_validation = sum(1 for _ in rows) // 2
     assert n_validation > 0

@@ -1,4 +1,5 @@
-"""Seed Table 1 and the per-trial figures of Fig. 4 for predictions against a dataset's η.
+"""Seed Table 1 and the per-trial figures of Fig. 4 for predictions against a dataset's η, with
+`plans.validation` (the same figures `labd dataset info` and `labd results` give).
 
 numpy only, so `labd model evaluate` runs where torch is not installed.
 """
@@ -13,48 +14,37 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plans.learning.dataset import Dataset
-from plans.metrics import compare
+from plans.validation import METRICS, UNITS, Figure, masked_metrics, table1
 
-FIGURES = ("mae", "rmse", "max_error", "p2p_ratio")
+ABS_P2P = "abs_p2p_ratio"
+"""Mean |P2P| (%): the issue's target is on it, and signed P2P errors cancel in a mean."""
 
 
 def trial_figures(data: Dataset, indices: NDArray[np.int64],
                   predicted: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
     """MAE, RMSE, max error (m) and P2P (%) per trial over its valid samples; `predicted` is
-    (len(indices), T). Trials with no valid or all-zero η give NaN."""
-    out = {name: np.full(indices.size, np.nan) for name in FIGURES}
-    for row, i in enumerate(indices):
-        valid = data.mask[i, : data.n_valid[i]]
-        measured = data.eta[i, : data.n_valid[i]][valid]
-        if not measured.size or not np.any(measured):
-            continue
-        figures = compare(measured, predicted[row, : data.n_valid[i]][valid])
-        for name in FIGURES:
-            out[name][row] = float(figures[name])
+    (len(indices), T). A trial with no valid or all-zero η gets NaN."""
+    valid = np.arange(data.acc.shape[1])[None, :] < data.n_valid[indices, None]
+    return masked_metrics(data.eta[indices], predicted, data.mask[indices] & valid)
+
+
+def table(figures: Mapping[str, NDArray[np.float64]]) -> dict[str, Figure]:
+    """Seed Table 1 (mean ± std in mm and %), and the same of |P2P|."""
+    out = table1(figures)
+    out[ABS_P2P] = table1({"p2p_ratio": np.abs(figures["p2p_ratio"])})["p2p_ratio"]
     return out
 
 
-def table(figures: Mapping[str, NDArray[np.float64]]) -> dict[str, tuple[float, float]]:
-    """Mean and standard deviation of each figure (seed Table 1), and of |P2P|."""
-    rows = {name: figures[name] for name in FIGURES}
-    rows["abs_p2p_ratio"] = np.abs(figures["p2p_ratio"])
-    return {name: (float(np.nanmean(v)), float(np.nanstd(v))) for name, v in rows.items()}
-
-
-def format_tables(tables: Mapping[str, Mapping[str, tuple[float, float]]]) -> str:
+def format_tables(tables: Mapping[str, Mapping[str, Figure]]) -> str:
     """Table 1 with one column per model: mean ± std, errors in mm, P2P in %."""
     names = list(tables)
-    width = max(16, *(len(n) + 2 for n in names))
+    width = max(18, *(len(n) + 2 for n in names))
     lines = [f"{'metric':<14}" + "".join(f"{n:>{width}}" for n in names) + "  unit"]
-    for figure, label, unit, scale in (("mae", "MAE", "mm", 1e3), ("rmse", "RMSE", "mm", 1e3),
-                                       ("max_error", "Max error", "mm", 1e3),
-                                       ("p2p_ratio", "P2P ratio", "%", 1.0),
-                                       ("abs_p2p_ratio", "|P2P| ratio", "%", 1.0)):
-        cells = []
-        for name in names:
-            mean, std = tables[name][figure]
-            cells.append(f"{mean * scale:.3f} ± {std * scale:.3f}".rjust(width))
-        lines.append(f"{label:<14}" + "".join(cells) + f"  {unit}")
+    for figure in (*METRICS, ABS_P2P):
+        cells = "".join(f"{tables[n][figure]['mean']:.3f} ± {tables[n][figure]['std']:.3f}"
+                        .rjust(width) for n in names)
+        unit = UNITS.get(figure, "%")
+        lines.append(f"{figure:<14}{cells}  {unit}")
     return "\n".join(lines)
 
 
@@ -68,4 +58,4 @@ def write_trial_csv(path: Path, data: Dataset, indices: NDArray[np.int64],
         for model, figures in per_model:
             for row, i in enumerate(indices):
                 writer.writerow([data.names[i], data.kinds[i], data.families[i], data.splits[i],
-                                 model, *(f"{figures[f][row]:.6g}" for f in FIGURES)])
+                                 model, *(f"{figures[f][row]:.6g}" for f in METRICS)])

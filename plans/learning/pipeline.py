@@ -40,13 +40,14 @@ def predict_numpy(net: SloshNet, data: Dataset, indices: np.ndarray,
 
 
 def validation_metrics(net: SloshNet, data: Dataset) -> dict[str, float]:
-    """Mean Table 1 figures on the validation split, the model's and the analytic one's."""
+    """Mean Table 1 figures (mm, %) on the validation split, the model's and the analytic one's."""
     indices = data.indices("validation")
     learned = table(trial_figures(data, indices, predict_numpy(net, data, indices)))
     analytic = table(trial_figures(data, indices, data.eta_model[indices]))
-    metrics = {f"validation_{name}": mean for name, (mean, _) in learned.items()}
-    metrics |= {f"analytic_validation_{name}": mean for name, (mean, _) in analytic.items()}
-    return metrics
+    # Table 1 units: errors in mm, P2P in %.
+    metrics = {f"validation_{name}": figure["mean"] for name, figure in learned.items()}
+    metrics |= {f"analytic_validation_{name}": figure["mean"] for name, figure in analytic.items()}
+    return {name: value for name, value in metrics.items() if np.isfinite(value)}
 
 
 def fit(settings: TrainSettings, data: Dataset, out_dir: Path, *, name: str | None = None,

@@ -63,7 +63,7 @@ class ModelCard(BaseModel):
     msd: dict[str, float] = Field(description="analytic model parameters: n_modes, c1, n1, g")
     dataset: dict[str, Any] = Field(description="path, sha256, split counts")
     hyperparameters: dict[str, Any]
-    metrics: dict[str, float] = Field(description="validation figures (m, %)")
+    metrics: dict[str, float] = Field(description="validation Table 1 means (mm, %)")
     versions: dict[str, str]
     created_utc: str
 
