@@ -33,7 +33,7 @@ SYSTEM_CONFIG = Path("/etc/labd/labd.toml")
 
 
 class ModelConfig(BaseModel):
-    """The analytical MSD model's parameters (seed §2.1)."""
+    """The analytical MSD model's parameters (seed §2.1), and a learned model to run beside it."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -41,6 +41,9 @@ class ModelConfig(BaseModel):
     c1: float = Field(default=1.0, gt=0, allow_inf_nan=False, description="damping constant C1")
     n1: float = Field(default=0.3, allow_inf_nan=False, description="damping exponent n1")
     g: float = Field(default=9.81, gt=0, allow_inf_nan=False, description="gravity (m/s²)")
+    learned: Path | None = Field(
+        default=None, description="a learned model (.onnx, `labd model train`) whose η each "
+        "trial records beside the analytic one; refused unless made for this tank, fluid and dt")
 
 
 def _env_dir(variable: str, fallback: str) -> Path:
@@ -202,7 +205,8 @@ class Settings(BaseSettings):
 
     def msd_model(self) -> MSDModel:
         """The analytical model of the configured tank and fluid."""
-        return MSDModel(tank=self.tank, fluid=self.fluid, **self.model.model_dump())
+        return MSDModel(tank=self.tank, fluid=self.fluid,
+                        **self.model.model_dump(exclude={"learned"}))
 
 
 def config_path(explicit: str | Path | None = None) -> Path | None:

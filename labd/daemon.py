@@ -14,7 +14,7 @@ import re
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import structlog
 import zmq
@@ -30,6 +30,7 @@ from labd.journal import AsyncJournal, Journal
 from labd.logs import configure_logging
 from labd.recorder import Recorder
 from labd.recorder.naming import PART_SUFFIX, RECOVERED_SUFFIX
+from labd.recorder.topics import ModelEta
 from labd.report.hook import CampaignReports
 from labd.scheduler.disk import DiskBudget, MiB
 from labd.scheduler.engine import RunEngine
@@ -41,6 +42,9 @@ from labd.station import Station, open_station
 from labd.telemetry import Telemetry
 from labd.telemetry.events import FanOutPublisher
 from labd.vision.fit import SurfaceFit
+
+if TYPE_CHECKING:  # onnxruntime loads only when a learned model is configured
+    from plans.models.learned import LearnedModel
 
 log = structlog.get_logger("labd.daemon")
 
@@ -87,9 +91,24 @@ async def _recover(journal: AsyncJournal, recorder: Recorder) -> None:
         log.warning("recording.recovered", path=str(path))
 
 
+def load_learned_model(settings: Settings) -> LearnedModel | None:
+    """The configured `model.learned`, checked against the station's tank, fluid and controller
+    dt; None when there is none. Its name becomes its `/model/eta` field."""
+    if settings.model.learned is None:
+        return None
+    from plans.models.learned import LearnedModel, ModelCardError
+
+    model = LearnedModel.load(settings.model.learned, tank=settings.tank, fluid=settings.fluid,
+                              dt=settings.limits.dt)
+    if model.name in ModelEta.model_fields:
+        raise ModelCardError(f"{settings.model.learned}: a learned model may not be named "
+                             f"{model.name!r}, a field /model/eta already has")
+    return model
+
+
 def _trial_context(settings: Settings, station: Station, recorder: Recorder,
                    publish: Publish, monitor: SettleMonitor | None,
-                   pump: FramePump | None) -> TrialContext:
+                   pump: FramePump | None, learned: LearnedModel | None) -> TrialContext:
     return TrialContext(
         robot=station.robot, recorder=recorder, model=settings.msd_model(),
         limits=settings.limits, geometry=station.geometry,
@@ -97,6 +116,7 @@ def _trial_context(settings: Settings, station: Station, recorder: Recorder,
         publish=publish, config_snapshot=settings.model_dump(mode="json"),
         pump=pump, settle_monitor=monitor, disk=_disk_budget(settings),
         images=settings.recorder.images, vision_roi_offset=_vision_offset(settings),
+        learned=learned,
         calibration=(station.extractor.calibration.model_dump(mode="json")
                      if station.extractor.calibration is not None else None))
 
@@ -124,6 +144,8 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
     in a program (or a test) that needs the emulator's fault injection."""
     # First: a TLS file that cannot be read stops the start here, before anything is opened.
     telemetry = Telemetry(settings.mqtt, settings.station) if settings.mqtt.enabled else None
+    # So does a learned model made for another tank, fluid or dt.
+    learned = load_learned_model(settings)
     notifier = Notifier()
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -154,7 +176,7 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
                 pump.attach(monitor)  # type: ignore[arg-type]
                 pump.attach(EtaPublisher(events))
             publish = reporting(notifier, events.publish)
-            ctx = _trial_context(settings, station, recorder, publish, monitor, pump)
+            ctx = _trial_context(settings, station, recorder, publish, monitor, pump, learned)
             reports = (CampaignReports(settings.paths.state_dir, settings.paths.data_dir)
                        if settings.report.on_campaign_end else None)
             engine = RunEngine(journal, ctx, publish, on_campaign_end=reports)

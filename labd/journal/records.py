@@ -72,7 +72,9 @@ class TrialResult(BaseModel):
     finished_at: FiniteOrNone = None
     peak_eta_measured_m: FiniteOrNone = None
     peak_eta_predicted_m: FiniteOrNone = None
-    metrics: dict[str, FiniteOrNone] = Field(default_factory=dict)
+    metrics: dict[str, FiniteOrNone | dict[str, FiniteOrNone]] = Field(
+        default_factory=dict, description="the analytic model's figures, and each learned "
+        "model's under its name")
     file_path: str | None = None
     frame_drops: int | None = Field(default=None, ge=0)
     stream_jitter_p99_s: FiniteOrNone = None

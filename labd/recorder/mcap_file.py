@@ -47,6 +47,7 @@ class OpeningRecords:
     versions: dict[str, str]
     clock: dict[str, str]
     attachment_time_ns: int
+    models: dict[str, str] | None = None  # learned models' cards; None: analytic only
 
 
 def encode_image(log_time: int, image: NDArray[np.uint8], frame: str) -> bytes:
@@ -90,6 +91,8 @@ class TrialFile:
         writer.add_metadata(metadata.CALIBRATION, opening.calibration)
         writer.add_metadata(metadata.VERSIONS, opening.versions)
         writer.add_metadata(metadata.CLOCK, opening.clock)
+        if opening.models:
+            writer.add_metadata(metadata.MODELS, opening.models)
         writer.add_attachment(create_time=opening.attachment_time_ns,
                               log_time=opening.attachment_time_ns, name="recipe.json",
                               media_type="application/json", data=opening.recipe_json.encode())

@@ -18,6 +18,8 @@ VERSIONS: Final = "labd.versions"
 CLOCK: Final = "labd.clock"
 TRIAL: Final = "labd.trial"
 RECOVERY: Final = "labd.recovery"
+MODELS: Final = "labd.models"
+"""The learned models' cards, by model name (the fields of `/model/eta` beside `analytic`)."""
 
 _VERSIONED_PACKAGES: Final = ("labd", "mcap", "mcap-protobuf-support", "foxglove-schemas-protobuf",
                               "protobuf", "lz4", "numpy", "pydantic")

@@ -46,13 +46,15 @@ class Recorder:
 
     def open_trial(self, campaign: str, seq: int, recipe_name: str, *, recipe_json: str,
                    config: dict[str, Any], calibration: dict[str, Any] | None,
-                   started_monotonic_ns: int | None = None) -> TrialRecording:
+                   started_monotonic_ns: int | None = None,
+                   models: dict[str, Any] | None = None) -> TrialRecording:
         """Start recording a trial; returns at once (the file is created by the writer thread).
 
         `seq` is the trial's number in the campaign; `recipe_json` the recipe exactly as run
         (stored as metadata and as the `recipe.json` attachment); `config` and `calibration` go
-        into metadata (None: no calibration). `started_monotonic_ns`, if given, is the instant
-        whose UTC time names the file (default: now). Raises ValueError, naming the argument,
+        into metadata (None: no calibration), and so do the learned `models`' cards by name.
+        `started_monotonic_ns`, if given, is the instant whose UTC time names the file (default:
+        now). Raises ValueError, naming the argument,
         for a bad name or anything that is not JSON."""
         clock = TrialClock.now()
         started_ns = clock.mono0_ns if started_monotonic_ns is None else started_monotonic_ns
@@ -75,6 +77,7 @@ class Recorder:
                                    "campaign": campaign, "seq": seq,
                                    "recipe_name": recipe_name}, "clock"),
             attachment_time_ns=started_wall_ns,
+            models=metadata.encode(models, "models") if models else None,
         )
         recording = TrialRecording(TrialFile(final, opening, compression=self._compression),
                                    clock, queue_bytes=self._queue_bytes,

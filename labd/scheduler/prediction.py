@@ -1,14 +1,14 @@
-"""The model's η on the trial's time base, and the seed's Table 1 metrics against the camera."""
+"""The models' η on the trial's time base, and the seed's Table 1 metrics against the camera."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from plans.metrics import compare
-from plans.models import MSDModel
 
 MIN_FRAMES_FOR_METRICS = 10
 
@@ -30,7 +30,13 @@ class Prediction:
         return np.interp((times_ns - t0) / 1e9, (self.times_ns - t0) / 1e9, self.eta_m)
 
 
-def predict(model: MSDModel, acc: NDArray[np.float64], dt: float, start_ns: int,
+class EtaModel(Protocol):
+    """What predicts η: `MSDModel` and `LearnedModel` alike."""
+
+    def simulate(self, acc: NDArray[np.float64], dt: float) -> NDArray[np.float64]: ...
+
+
+def predict(model: EtaModel, acc: NDArray[np.float64], dt: float, start_ns: int,
             tail_s: float) -> Prediction:
     """η for the commanded accelerations `acc` (m/s², one per setpoint from `start_ns`), with the
     arm at rest for `tail_s` seconds after."""

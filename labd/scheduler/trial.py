@@ -12,7 +12,7 @@ import asyncio
 import contextlib
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import structlog
@@ -44,6 +44,9 @@ from labd.scheduler.robot import MotionRun, StationRobot
 from labd.scheduler.settle import SettleMonitor, SettleOutcome, wait_until_settled
 from plans.models import MSDModel
 from plans.recipe import Limits, Recipe
+
+if TYPE_CHECKING:  # onnxruntime loads only where a learned model is configured
+    from plans.models.learned import LearnedModel
 
 log = structlog.get_logger("labd.trial")
 
@@ -109,6 +112,7 @@ class TrialContext:
     images: ImageRecording = field(default_factory=ImageRecording)
     vision_roi_offset: tuple[int, int] = (0, 0)
     last_motion_end_ns: int | None = None
+    learned: LearnedModel | None = None  # predicts beside the analytic model (`model.learned`)
 
 
 @dataclass
@@ -222,7 +226,8 @@ class TrialRunner:
         try:
             recording = ctx.recorder.open_trial(
                 item.campaign, item.item_id, recipe.file_stem, recipe_json=recipe.to_json(),
-                config=ctx.config_snapshot, calibration=ctx.calibration)
+                config=ctx.config_snapshot, calibration=ctx.calibration,
+                models=({ctx.learned.name: ctx.learned.metadata()} if ctx.learned else None))
         except ValueError as exc:  # a name or metadata no file can take: the same every time
             error = ValueError(f"cannot record the trial: {exc}")
             return self._failed_before_motion(started_wall, details, error, retry=False)
@@ -337,11 +342,23 @@ class TrialRunner:
             start_ns = int(result.send_times_ns[0])
         else:
             start_ns = time.monotonic_ns()
-        prediction = predict(ctx.model, a[:max(sent, 1)], recipe.dt, start_ns, recipe.settle_s)
-        for t, eta in zip(prediction.times_ns.tolist(), prediction.eta_m.tolist(), strict=True):
-            recording.model_eta(t, {"analytic": eta})
+        commanded = a[:max(sent, 1)]
+        prediction = predict(ctx.model, commanded, recipe.dt, start_ns, recipe.settle_s)
+        series = {"analytic": prediction.eta_m.tolist()}
+        learned = None
+        if ctx.learned is not None:
+            learned = predict(ctx.learned, commanded, recipe.dt, start_ns, recipe.settle_s)
+            series[ctx.learned.name] = learned.eta_m.tolist()
+        for k, t in enumerate(prediction.times_ns.tolist()):
+            recording.model_eta(t, {name: values[k] for name, values in series.items()})
         times, measured = capture.measured()
         metrics = trial_metrics(prediction, times, measured)
+        if learned is not None and ctx.learned is not None:
+            # A learned model's figures ride in `metrics` under its name (labd.journal.results).
+            learned_metrics = trial_metrics(learned, times, measured)
+            if learned_metrics is not None:
+                metrics = {**(metrics or {}), ctx.learned.name: learned_metrics}
+            details["peak_eta_learned_m"] = learned.peak_m
         details.update(frames=capture.frames, frames_ok=len(capture.eta_m),
                        incomplete_frames=capture.incomplete, samples_sent=sent,
                        samples_total=recipe.n_samples)
