@@ -24,6 +24,7 @@ from labd.recorder.modes import ImageRecording
 from labd.report.config import ReportConfig
 from labd.scheduler.placement import RepositionConfig, Workspace
 from labd.telemetry.config import MqttConfig
+from labd.telemetry.live_config import LiveConfig
 from labd.vision.config import QualityLimits, SubpixelTuning, VisionConfig
 from plans.errors import InputFileError, describe
 from plans.models import EXAMPLE_TANK, Fluid, MSDModel, Tank
@@ -177,6 +178,7 @@ class Settings(BaseSettings):
     mqtt: MqttConfig = MqttConfig()
     datasets: DatasetsConfig = DatasetsConfig()
     report: ReportConfig = ReportConfig()
+    live: LiveConfig = LiveConfig()
     log: LogConfig = LogConfig()
 
     @model_validator(mode="after")

@@ -41,6 +41,7 @@ from labd.sdnotify import Notifier, reporting
 from labd.station import Station, open_station
 from labd.telemetry import Telemetry
 from labd.telemetry.events import FanOutPublisher
+from labd.telemetry.live import LiveView
 from labd.vision.fit import SurfaceFit
 
 if TYPE_CHECKING:  # onnxruntime loads only when a learned model is configured
@@ -157,9 +158,11 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
     settings.paths.data_dir.mkdir(parents=True, exist_ok=True)
 
     journal = AsyncJournal(Journal.in_state_dir(settings.paths.state_dir, limits=settings.limits))
+    live = _live_view(settings)
     recorder = Recorder(settings.paths.data_dir,
                         flush_interval_s=settings.recorder.flush_interval_s,
-                        queue_bytes=settings.recorder.queue_mib * 2**20)
+                        queue_bytes=settings.recorder.queue_mib * 2**20,
+                        tap=None if live is None else live.offer)
     context = zmq.asyncio.Context()
     tasks: list[asyncio.Task[Any]] = []
     try:
@@ -228,7 +231,20 @@ async def run_daemon(settings: Settings, *, install_signals: bool = True,
         # wait for them forever (the process would hang instead of exiting for systemd).
         context.destroy(linger=0)
         journal.close()
+        if live is not None:
+            live.close()
         notifier.close()
+
+
+def _live_view(settings: Settings) -> LiveView | None:
+    """The Foxglove live view, serving from now on, if `live.enabled`."""
+    if not settings.live.enabled:
+        return None
+    live = LiveView(settings.live, name=f"labd {settings.station}")
+    live.start()
+    log.info("live.serving", host=settings.live.host, port=live.port,
+             image_rate_hz=settings.live.image_rate_hz)
+    return live
 
 
 def _log_tasks() -> None:

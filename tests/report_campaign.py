@@ -21,6 +21,7 @@ from labd.journal import Journal, TrialResult
 from labd.recorder import Recorder
 from labd.recorder.naming import part_path
 from labd.recorder.recovery import recover_part
+from labd.recorder.trial import Tap
 from plans.campaign import Campaign, CampaignPolicy
 from plans.models.msd import EXAMPLE_TANK, MSDModel
 from plans.recipe import Recipe
@@ -64,10 +65,12 @@ def frame(eta_m: float, shape: tuple[int, int]) -> tuple[np.ndarray, float, floa
 
 def write_campaign(root: Path, trials: int, *, name: str = "night",
                    image_shape: tuple[int, int] = (100, 320), missing: tuple[int, ...] = (),
-                   crashed: tuple[int, ...] = (), failed: tuple[int, ...] = ()) -> Recorded:
+                   crashed: tuple[int, ...] = (), failed: tuple[int, ...] = (),
+                   tap: Tap | None = None) -> Recorded:
     """`trials` trial runs of the example recipes in turn. Indices (0-based) in `missing` lose
     their file after the run, those in `crashed` are left as a `.part` and recovered (as the
-    daemon does at start-up), those in `failed` stop half-way with an error."""
+    daemon does at start-up), those in `failed` stop half-way with an error. `tap` is the
+    recorder's (the live view's `offer`)."""
     recipes = [Recipe.load(EXAMPLES / RECIPES[i % len(RECIPES)]) for i in range(trials)]
     out = Recorded(root, name)
     predicted_model = MSDModel(tank=EXAMPLE_TANK)
@@ -76,7 +79,7 @@ def write_campaign(root: Path, trials: int, *, name: str = "night",
     with Journal.in_state_dir(out.state_dir) as journal:
         journal.add_campaign(Campaign(name=name, recipes=recipes,
                                       policy=CampaignPolicy(retry={"max_attempts": 1})))
-        recorder = Recorder(out.data_dir)
+        recorder = Recorder(out.data_dir, tap=tap)
         for index, recipe in enumerate(recipes):
             claimed = journal.claim_next()
             assert claimed is not None

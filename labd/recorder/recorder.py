@@ -14,7 +14,12 @@ from labd.recorder import metadata, naming
 from labd.recorder.clock import TrialClock
 from labd.recorder.mcap_file import OpeningRecords, TrialFile
 from labd.recorder.recovery import recover
-from labd.recorder.trial import DEFAULT_FLUSH_INTERVAL_S, DEFAULT_QUEUE_BYTES, TrialRecording
+from labd.recorder.trial import (
+    DEFAULT_FLUSH_INTERVAL_S,
+    DEFAULT_QUEUE_BYTES,
+    Tap,
+    TrialRecording,
+)
 
 
 class Recorder:
@@ -24,12 +29,14 @@ class Recorder:
     `flush_interval_s` the longest a written message waits before its chunk goes to the OS,
     `image_frame` the coordinate frame named in every RawImage. `compression` is lz4 by
     contract (docs/architecture.md); it is a parameter so the benchmark can measure zstd against it.
+    `tap`, if given, sees every message a recording accepts (see `TrialRecording`).
     """
 
     def __init__(self, data_dir: Path, *, queue_bytes: int = DEFAULT_QUEUE_BYTES,
                  flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
                  image_frame: str = "camera",
-                 compression: CompressionType = CompressionType.LZ4) -> None:
+                 compression: CompressionType = CompressionType.LZ4,
+                 tap: Tap | None = None) -> None:
         if isinstance(queue_bytes, bool) or not isinstance(queue_bytes, int) or queue_bytes <= 0:
             raise ValueError(f"queue_bytes must be a positive integer, got {queue_bytes!r}")
         if not (isinstance(flush_interval_s, int | float)
@@ -42,6 +49,7 @@ class Recorder:
         self._flush_interval_s = flush_interval_s
         self._image_frame = image_frame
         self._compression = compression
+        self._tap = tap
         self._open: set[TrialRecording] = set()
 
     def open_trial(self, campaign: str, seq: int, recipe_name: str, *, recipe_json: str,
@@ -82,7 +90,7 @@ class Recorder:
         recording = TrialRecording(TrialFile(final, opening, compression=self._compression),
                                    clock, queue_bytes=self._queue_bytes,
                                    flush_interval_s=self._flush_interval_s,
-                                   image_frame=self._image_frame)
+                                   image_frame=self._image_frame, tap=self._tap)
         self._open.add(recording)
         return recording
 

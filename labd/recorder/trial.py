@@ -14,10 +14,12 @@ frames overflow, the small measurement topics are still recorded.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +47,12 @@ _WAKE_UP_SLACK_NS: Final = 10_000_000  # a thread on a busy 2-core machine wakes
 
 class RecordingClosedError(RuntimeError):
     """A message or a second finish arrived after `finish`/`abort`."""
+
+
+Tap = Callable[[str, int, Any], None]
+"""Called on the loop with (topic, log time ns, payload) for every message a recording accepts;
+the payload is the pydantic message or the Mono8 array the file gets. It must not block (the
+live view's `offer`)."""
 
 
 class RecorderError(RuntimeError):
@@ -124,8 +132,9 @@ class TrialRecording:
     call from the event loop (none blocks on the disk)."""
 
     def __init__(self, trial_file: TrialFile, clock: TrialClock, *, queue_bytes: int,
-                 flush_interval_s: float, image_frame: str) -> None:
+                 flush_interval_s: float, image_frame: str, tap: Tap | None = None) -> None:
         self.clock = clock
+        self._tap = tap
         self._file = trial_file
         self._queue_budget = queue_bytes
         self._image_budget = queue_bytes - min(_JSON_RESERVE_BYTES, queue_bytes // 8)
@@ -303,6 +312,10 @@ class TrialRecording:
                 sequence = self._sequences[topic] % _UINT32
                 self._sequences[topic] += 1
         self._queue.put(_Entry(topic, log_time, sequence, payload, charge, time.monotonic_ns()))
+        if self._tap is not None:
+            # A watcher's failure must never cost the trial its recording.
+            with contextlib.suppress(Exception):
+                self._tap(topic, log_time, payload)
         return True
 
     # ----- writer thread ---------------------------------------------------------------------
