@@ -130,11 +130,14 @@ def settle_rows(layout: Layout, free: np.ndarray) -> sp.csr_matrix:
 
 def motion_program(problem: OCPProblem, n_intervals: int, *,
                    prediction: ModalPrediction | None, eta: EtaBound,
-                   fixed_distance: bool = True) -> tuple[ConvexProgram, Layout]:
+                   fixed_distance: bool = True, distance: float | None = None,
+                   initial_state: np.ndarray | None = None) -> tuple[ConvexProgram, Layout]:
     """The constraints of a rest-to-rest move in `n_intervals` samples, no objective yet.
 
     With `fixed_distance=False` the terminal position is free (used to ask how far the limits
-    can reach). The modal states are present only with a `prediction`.
+    can reach). `distance` (m) overrides the problem's, and may be 0 (a move that returns to its
+    pose). The modal states are present only with a `prediction`; they start from
+    `initial_state` (scaled, as `prediction` lays them out), at rest by default.
     """
     n_state = prediction.n_state if prediction is not None else 0
     n_inner = n_intervals + 1 - hybrid.delay_samples(problem) if problem.hybrid else 0
@@ -155,7 +158,8 @@ def motion_program(problem: OCPProblem, n_intervals: int, *,
                   layout.v.stop - 1):
         program.equal(unit_row(index, nv), 0.0)
     if fixed_distance:
-        program.equal(unit_row(layout.s.stop - 1, nv), problem.distance)
+        program.equal(unit_row(layout.s.stop - 1, nv),
+                      problem.distance if distance is None else distance)
     d, m = difference(n), average(n)
     program.equal(place(d, layout.v, nv) - place(dt * m, layout.a, nv), 0.0)
     program.equal(place(d, layout.s, nv) - place(dt * m, layout.v, nv)
@@ -168,7 +172,7 @@ def motion_program(problem: OCPProblem, n_intervals: int, *,
 
     if prediction is None:
         return program, layout
-    _add_dynamics(program, layout, prediction)
+    _add_dynamics(program, layout, prediction, initial_state)
     if eta is EtaBound.NONE:
         return program, layout
     eta_rows = sp.vstack([
@@ -198,10 +202,12 @@ def motion_of(problem: OCPProblem, layout: Layout, x: np.ndarray) -> np.ndarray:
     return x[layout.a]
 
 
-def _add_dynamics(program: ConvexProgram, layout: Layout, prediction: ModalPrediction) -> None:
-    """ξ_0 = 0 and ξ_{k+1} = Φ ξ_k + G0 a_k + G1 a_{k+1} for every interval."""
+def _add_dynamics(program: ConvexProgram, layout: Layout, prediction: ModalPrediction,
+                  initial_state: np.ndarray | None = None) -> None:
+    """ξ_0 = initial_state (0 by default) and ξ_{k+1} = Φ ξ_k + G0 a_k + G1 a_{k+1}."""
     n, ns, nv = layout.n_samples, layout.n_state, layout.n_vars
-    program.equal(place(sp.identity(ns), slice(layout.xi.start, None), nv), 0.0)
+    program.equal(place(sp.identity(ns), slice(layout.xi.start, None), nv),
+                  0.0 if initial_state is None else initial_state)
     later = sp.eye(n - 1, n, k=1)
     earlier = sp.eye(n - 1, n, k=0)
     states = sp.kron(later, sp.identity(ns)) - sp.kron(earlier, prediction.phi)
