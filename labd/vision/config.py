@@ -58,6 +58,9 @@ class SubpixelTuning(BaseModel):
     clip_sigmas: float = Field(default=3.0, ge=1.5, le=10,
                                description="outlier clip of the robust fit, in robust σ")
     track: bool = Field(default=True, description="search near the previous frame's line")
+    gradient_smoothing: int = Field(default=2, ge=0, le=8,
+                                    description="[1, 2, 1] passes over each column's gradient "
+                                                "before its peak is refined (for blurred edges)")
 
     @model_validator(mode="after")
     def _bin_fits_step(self) -> SubpixelTuning:

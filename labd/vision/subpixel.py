@@ -8,10 +8,13 @@ enough for 1,000+ frames/s without touching every pixel of a 1920×400 frame:
   fit leaves many columns unexplained) finds the strongest step in every `coarse_step`-th
   column over the full height, whole rows only, and fits a rough line;
 - the fine pass sums `column_bin` adjacent columns inside a band of ±`band_half_height` rows
-  around the predicted line, and refines each gradient peak with a 3-point Gaussian (log-
-  parabola) interpolation: exact for a Gaussian peak, and within 0.003 px on the gradient of
-  a blurred edge (σ = 1.2 px, 4 columns binned), where the plain parabola pulls each point up
-  to 0.025 px toward the nearest row, a bias that does not average out along a gentle tilt.
+  around the predicted line, smooths each column's gradient with `gradient_smoothing` passes of
+  [1, 2, 1] (a blurred edge's peak is broad, and three raw samples of it are noise-limited: two
+  passes halve the slope error at σ = 2 px blur), and refines each peak with a 3-point
+  Gaussian (log-parabola) interpolation: exact for a Gaussian peak, and within 0.003 px on the
+  gradient of a blurred edge (σ = 1.2 px, 4 columns binned), where the plain parabola pulls
+  each point up to 0.025 px toward the nearest row, a bias that does not average out along a
+  gentle tilt.
 """
 
 from __future__ import annotations
@@ -62,6 +65,14 @@ def _gaussian_peak_offset(left: FloatArray, centre: FloatArray, right: FloatArra
         offset = np.where(positive & (log_den < 0), 0.5 * (ll - lr) / log_den,
                           np.where(lin_den < 0, 0.5 * (left - right) / lin_den, 0.0))
     return np.clip(offset, -0.5, 0.5)
+
+
+def _binomial_smooth(gradient: FloatArray) -> FloatArray:
+    """[1, 2, 1]/4 along each row's band, ends kept: a symmetric kernel that leaves a symmetric
+    peak where it was and averages the noise of a broad (blurred) one over more rows."""
+    out = gradient.copy()
+    out[:, 1:-1] = 0.25 * gradient[:, :-2] + 0.5 * gradient[:, 1:-1] + 0.25 * gradient[:, 2:]
+    return out
 
 
 def coarse_points(roi: NDArray[np.uint8], tuning: SubpixelTuning, margin: int) -> EdgePoints:
@@ -130,6 +141,8 @@ def band_edges(roi: NDArray[np.uint8], line: tuple[float, float], tuning: Subpix
     profile *= 1.0 / tuning.column_bin
 
     gradient = profile[:, :-2] - profile[:, 2:]  # gradient[:, j] sits on band row j + 1
+    for _ in range(tuning.gradient_smoothing):
+        gradient = _binomial_smooth(gradient)
     n_grad = gradient.shape[1]
     peak = np.argmax(gradient[:, 1:-1], axis=1) + 1
     row_in_band = peak + 1
