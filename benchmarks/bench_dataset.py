@@ -157,16 +157,19 @@ def bench_build(n_trials: int, folder: Path) -> None:
     data = record_trials(folder, n_trials)
     files = find_inputs([data])
     size = sum(p.stat().st_size for p in files) / 1e6
-    timings = {}
+    timings: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     outputs = {}
 
     def run(label: str, **how: object) -> None:
         path = folder / f"build-{label}.h5"
+        cpu_started = time.process_time()
         with DatasetWriter(path, model=MODEL, dt=DT, length_s=6.0, source="build",
                            command="bench_dataset") as writer:
             report = build(files, writer, **how)  # type: ignore[arg-type]
         assert report.written == n_trials, report
         timings[label] = report.seconds
+        cpu[label] = time.process_time() - cpu_started  # this process only
         with h5py.File(path) as f:
             outputs[label] = {name: f[name][...] for name in ("acc", "eta", "mask", "s_fb")}
 
@@ -182,7 +185,8 @@ def bench_build(n_trials: int, folder: Path) -> None:
             assert np.array_equal(values, outputs["one process"][name]), (label, name)
     one = timings["one process"]
     print(f"  {size:.0f} MB; one process {n_trials / one:.1f} trials/s, {size / one:.0f} MB/s "
-          f"per core")
+          f"wall, {size / cpu['one process']:.0f} MB per CPU-second "
+          f"({n_trials / cpu['one process']:.1f} trials per CPU-second)")
     pool = timings["pool of 2"]
     print(f"  pool of 2: {n_trials / pool:.1f} trials/s, {size / pool / 2:.0f} MB/s per core, "
           f"speed-up {one / pool:.2f}× over one process")

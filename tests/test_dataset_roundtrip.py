@@ -295,3 +295,16 @@ def test_bad_input_is_refused_and_nothing_existing_is_damaged(recorded, tmp_path
     assert main(["dataset", "build", str(good), str(junk), "-o", str(tmp_path / "s.h5"),
                  "--skip-bad", *LENIENT]) == 0
     assert "unreadable file 1" in capsys.readouterr().out
+
+
+def test_reextract_runs_the_current_vision_on_the_recorded_frames(recorded, built,
+                                                                   tmp_path: Path) -> None:
+    """The extractor the daemon ran, run again on the recorded frames, measures the same η."""
+    out = tmp_path / "again.h5"
+    assert main(["dataset", "build", str(recorded["data"]), "-o", str(out), "--reextract",
+                 *LENIENT]) == 0
+    again = _read(out)
+    both = again["mask"] & built["mask"]
+    assert both.sum() > 100
+    np.testing.assert_allclose(again["eta"][both], built["eta"][both], atol=5e-5)
+    np.testing.assert_array_equal(again["acc"], built["acc"])

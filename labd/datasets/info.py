@@ -59,7 +59,7 @@ def describe(path: str | Path) -> dict[str, Any]:
         "campaigns": dict(Counter(table["campaign"].tolist())),
         "quality": {key: int(table[key].sum())
                     for key in ("frame_drops", "vision_refusals", "faults")},
-        "truncated": int((table["n_valid"] >= length).sum()),
+        "full_window": int((table["n_valid"] >= length).sum()),
         "splits": splits,
         "seed_table1": SEED_TABLE1,
     }
@@ -78,9 +78,12 @@ def render(info: dict[str, Any]) -> str:
         f"  campaigns: {', '.join(f'{k} ({v})' for k, v in info['campaigns'].items())}",
         "  quality: " + ", ".join(f"{k.replace('_', ' ')} {v}"
                                   for k, v in info["quality"].items())
-        + f"; {info['truncated']} trials longer than the window (truncated)",
+        + f"; {info['full_window']} trials fill the whole window (longer ones are cut)",
     ]
     for name, split in info["splits"].items():
+        if not split["trials"]:
+            lines.append(f"{name}: no trials")
+            continue
         eta = split["eta_mean_abs_mm"]
         lines.append(f"{name}: {split['trials']} trials "
                      f"({', '.join(f'{k} {v}' for k, v in split['families'].items())}); "
