@@ -21,6 +21,8 @@ from labd.api.client import Client
 from plans.campaign import CampaignPolicy, RetryPolicy
 from tests.daemon_helpers import QUICK_POLICY, Daemon, quick_recipe, wait_for
 
+pytestmark = pytest.mark.slow
+
 TMPFS_MIB = 160
 MiB = 1024 * 1024
 

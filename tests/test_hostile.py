@@ -18,6 +18,8 @@ from labd.journal import Journal
 from plans.campaign import CampaignPolicy, RetryPolicy
 from tests.daemon_helpers import QUICK_POLICY, quick_recipe, running, wait_for
 
+pytestmark = pytest.mark.slow
+
 
 def refusal(call: Any) -> RemoteError:
     with pytest.raises(RemoteError) as info:

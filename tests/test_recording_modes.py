@@ -107,6 +107,7 @@ def test_band_frames_round_trip_through_a_trial_file(tmp_path: Path) -> None:
         assert np.array_equal(frames[k][rows, np.arange(40)[None, :]], pixels)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["band", "decimate"])
 def test_the_daemon_records_in_each_mode_with_eta_at_the_full_rate(
         tmp_path: Path, mode: str) -> None:
