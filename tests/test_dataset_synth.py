@@ -125,7 +125,8 @@ def test_noise_model_masks_dropped_frames_and_adds_noise(tmp_path: Path) -> None
         drops = f["trials/frame_drops"][...]
         for i, n in enumerate(n_valid):
             inside = f["mask"][i, :n]
-            assert 0 < np.count_nonzero(~inside) == drops[i]  # holes, counted, not filled
+            # holes, not filled: each lost frame masks the one or two samples around it
+            assert 0 < drops[i] <= np.count_nonzero(~inside) <= 3 * drops[i]
             assert not f["eta"][i, :n][~inside].any()
             error = (f["eta"][i, :n] - g["eta"][i, :n])[inside]
             assert 0.5e-4 < float(np.std(error)) < 1.5e-4  # about sigma, less between frames

@@ -45,8 +45,6 @@ FloatArray = NDArray[np.float64]
 
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 
-SKIP_REASONS: Final = ("not done", "holes", "recovered, incomplete", "no setpoints")
-
 
 class McapInputError(ValueError):
     """The file cannot be read as a trial at all: not an MCAP, truncated, or not labd's."""
@@ -78,7 +76,8 @@ class Extracted:
 
 @dataclass(frozen=True)
 class Skipped:
-    """A trial left out: `reason` is one of `SKIP_REASONS`, `detail` says more."""
+    """A trial left out: `reason` is "not done", "holes", "recovered, incomplete" or "no
+    setpoints" (`labd.datasets.build` adds "unreadable file"); `detail` says more."""
 
     source: str
     reason: str

@@ -70,11 +70,11 @@ def _simulate(recipes: Sequence[Recipe], truth: LiquidTruth, length: int, campai
     for i, recipe in enumerate(recipes):
         n = counts[i]
         s, v, a = (_held(x, n) for x in recipe.arrays)
-        measured = eta[i, :n] if noise is None else _observed(eta[i, :n], dt, noise, rng)
+        measured, drops = ((eta[i, :n], 0) if noise is None
+                           else _observed(eta[i, :n], dt, noise, rng))
         info = TrialInfo(name=recipe.name, recipe_hash=recipe_hash(recipe),
                          kind=kind_of(recipe), family=family_of(kind_of(recipe)),
-                         campaign=campaign,
-                         frame_drops=int(np.count_nonzero(~np.isfinite(measured))))
+                         campaign=campaign, frame_drops=drops)
         out.append(TrialSeries(acc=a, s_cmd=s, v_cmd=v, s_fb=s.copy(), eta=measured, info=info))
     return out
 
@@ -88,8 +88,9 @@ def _held(x: FloatArray, n: int) -> FloatArray:
 
 
 def _observed(truth_eta: FloatArray, dt: float, noise: VisionNoise,
-              rng: np.random.Generator) -> FloatArray:
-    """The truth as the vision would report it on the grid: NaN where a frame is missing."""
+              rng: np.random.Generator) -> tuple[FloatArray, int]:
+    """The truth as the vision would report it on the grid (NaN where a frame is missing), and
+    how many frames were lost."""
     t = np.arange(truth_eta.size) * dt
     frame_t = np.arange(0.0, t[-1] + 2.0 / noise.frame_rate, 1.0 / noise.frame_rate)
     frames = np.interp(frame_t, t, truth_eta) + rng.normal(0.0, noise.sigma_m, frame_t.size)
@@ -100,4 +101,4 @@ def _observed(truth_eta: FloatArray, dt: float, noise: VisionNoise,
     weight = (t - frame_t[before]) * noise.frame_rate
     out = (1.0 - weight) * frames[before] + weight * frames[after]
     out[lost[before] | lost[after]] = np.nan
-    return out
+    return out, int(np.count_nonzero(lost))
