@@ -467,7 +467,7 @@ def test_events_reach_a_subscriber(server: ServerThread, client: Client) -> None
 
 METHODS = ["status", "queue.add", "queue.list", "queue.get", "queue.remove", "queue.move",
            "queue.clear", "queue.start", "queue.stop", "run.pause", "run.resume", "run.abort",
-           "history.list", "recipe.validate", "plan.preview"]
+           "history.list", "recipe.validate", "plan.preview", "results.list", "results.summary"]
 MUTATING = {"queue.add", "queue.remove", "queue.move", "queue.clear"}
 
 json_values = st.recursive(
