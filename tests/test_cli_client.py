@@ -27,6 +27,8 @@ from labd.journal import Journal, TrialResult
 from plans.campaign import SettleRule
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.profiles.cams import cycloidal
+from plans.recipe import DEFAULT_LIMITS
+from plans.shaping import relaxed
 from tests.test_api import EXAMPLE, ServerThread, recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -335,3 +337,25 @@ def test_config_paths_are_absolute(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     paths = load_settings().paths
     assert paths.data_dir == tmp_path.resolve() / "runs" / "data"
     assert paths.state_dir == tmp_path.resolve() / "state"
+
+
+def test_validate_checks_each_trial_of_a_campaign(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    recipe("calm").save(tmp_path / "calm.json")
+    # Built with the motion limits lifted: 0.6 m in 0.5 s is far over a_max.
+    cycloidal(0.6, 0.5, name="fast", limits=relaxed(DEFAULT_LIMITS)).save(tmp_path / "fast.json")
+    (tmp_path / "c.toml").write_text('name = "c"\n[[trial]]\nrecipe = "calm.json"\n'
+                                     '[[trial]]\nrecipe = "fast.json"\n')
+    code, out, _ = run(capsys, "validate", str(tmp_path / "c.toml"), "--json")
+    assert code == ExitCode.FAILED
+    [report] = json.loads(out)  # a campaign loads whole or not at all: the bad file is named
+    assert not report["valid"] and report["file"] == str((tmp_path / "fast.json").resolve())
+    assert "a_max" in report["errors"][0]["msg"]
+
+    (tmp_path / "c.toml").write_text('name = "c"\n[[trial]]\nrecipe = "calm.json"\n')
+    reports = run_json(capsys, "validate", str(tmp_path / "c.toml"))
+    assert [(r["trial"], r["valid"]) for r in reports] == [(0, True)]
+
+    (tmp_path / "c.toml").write_text('name = "c\n')
+    code, _, err = run(capsys, "validate", str(tmp_path / "c.toml"))
+    assert code == ExitCode.USAGE and "c.toml" in err

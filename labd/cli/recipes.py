@@ -1,6 +1,7 @@
 """`labd validate FILE…` and `labd preview FILE`: check a recipe and see what the model predicts,
 with no daemon: the same functions the daemon's `recipe.validate` and `plan.preview` run, on the
-configured limits, workspace and model.
+configured limits, workspace and model. `validate` also takes campaign TOML files, checking each
+of their trials.
 """
 
 from __future__ import annotations
@@ -10,12 +11,18 @@ import json
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from labd.api.preview import preview
+from labd.api.protocol import error_list
 from labd.api.validation import recipe_report
 from labd.cli.client import print_json
 from labd.cli.exits import EPILOG, ExitCode
 from labd.config import load_settings
-from plans.recipe import Recipe
+from labd.scheduler.placement import Workspace
+from plans.campaign import load_campaign
+from plans.errors import InputFileError
+from plans.recipe import Limits, Recipe
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -24,7 +31,8 @@ def register(commands: argparse._SubParsersAction) -> None:
         description="Check recipe files against the configured limits and workspace, as "
                     "queue.add does, without a daemon. Exit 1 if any recipe is invalid.",
         epilog=EPILOG)
-    validate.add_argument("files", nargs="+", type=Path, metavar="FILE", help="recipe .json")
+    validate.add_argument("files", nargs="+", type=Path, metavar="FILE",
+                          help="recipe .json or campaign .toml")
     validate.add_argument("--json", action="store_true",
                           help="print a list of recipe.validate results, one per file")
     validate.set_defaults(handler=validate_command)
@@ -53,27 +61,48 @@ def _read_json(path: Path) -> Any:
                          f" column {exc.colno}") from None
 
 
+def file_reports(path: Path, limits: Limits, workspace: Workspace) -> list[dict[str, Any]]:
+    """recipe.validate's result for a recipe file, or for each trial of a campaign TOML."""
+    if path.suffix != ".toml":
+        return [{"file": str(path.resolve()),
+                 **recipe_report(_read_json(path), limits, workspace)}]
+    try:
+        campaign = load_campaign(path, limits=limits)
+    except InputFileError as exc:
+        if exc.path == path:
+            raise  # the campaign file itself is unreadable: bad input, not an invalid trial
+        return [{"file": str(exc.path.resolve()), "valid": False,
+                 "errors": [{"loc": "recipe", "msg": exc.problem, "type": "recipe_file"}]}]
+    except ValidationError as exc:
+        return [{"file": str(path.resolve()), "valid": False,
+                 "errors": error_list(exc, prefix=("campaign",))}]
+    return [{"file": str(path.resolve()), "trial": index,
+             **recipe_report(recipe.model_dump(mode="json", by_alias=True), limits, workspace)}
+            for index, recipe in enumerate(campaign.recipes)]
+
+
 def validate_command(args: argparse.Namespace) -> int:
     settings = load_settings(args.config)
     reports = []
     for path in args.files:
-        report = recipe_report(_read_json(path), settings.limits, settings.scheduler.workspace)
-        reports.append({"file": str(path.resolve()), **report})
-        if not args.json:
-            print(_report_line(path, report))
+        for report in file_reports(path, settings.limits, settings.scheduler.workspace):
+            reports.append(report)
+            if not args.json:
+                where = f"{path} trial {report['trial']}" if "trial" in report else str(path)
+                print(_report_line(where, report))
     if args.json:
         print_json(reports)
     return ExitCode.OK if all(r["valid"] for r in reports) else ExitCode.FAILED
 
 
-def _report_line(path: Path, report: dict[str, Any]) -> str:
+def _report_line(where: str, report: dict[str, Any]) -> str:
     if report["valid"]:
-        return (f"ok       {path}: {report['name']}, {report['n_samples']} samples,"
+        return (f"ok       {where}: {report['name']}, {report['n_samples']} samples,"
                 f" {report['duration_s']:.3f} s, {report['distance_m']:+.3f} m,"
                 f" |v| ≤ {report['v_peak_m_s']:.3f} m/s, |a| ≤ {report['a_peak_m_s2']:.3f} m/s²")
     errors = report["errors"]
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"invalid  {path}: {errors[0]['loc']}: {errors[0]['msg']}{more}"
+    return f"invalid  {where}: {errors[0]['loc']}: {errors[0]['msg']}{more}"
 
 
 def preview_command(args: argparse.Namespace) -> int:
