@@ -96,7 +96,8 @@ class FakeRun:
             robot.position = self.start.translated(s[sent - 1] * AXIS)
             yield Feedback(t_ns=times[-1], sent=sent, seq=(sent - 1) & SEQ_MASK,
                            buffer_length=1, rtc_switch=True, error_code=0,
-                           actual_pose=robot.position, actual_joints=(0.0,) * 6)
+                           actual_pose=robot.position, actual_joints=(0.0,) * 6,
+                           index=sent - 1, target=robot.position)
             await asyncio.sleep(0)
         robot.runs.append(self.recipe.name)
         completed = sent == s.size and fault is None

@@ -20,7 +20,7 @@ import functools
 import threading
 from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Self
+from typing import TYPE_CHECKING, Self
 
 import numpy as np
 import structlog
@@ -35,11 +35,12 @@ from drivers.kawasaki.faults import (
     StreamFault,
 )
 from drivers.kawasaki.krnx import KrnxApi, RtcInfo
-from drivers.kawasaki.planning import StreamPlan, check_recipe, plan_stream, unit_axis
+from drivers.kawasaki.planning import StreamPlan, check_recipe, unit_axis
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.kawasaki.startup import ControllerCheck, check_controller, restore
-from drivers.kawasaki.streamer import Feedback, StepLimits, Streamer, StreamResult, StreamStatus
+from drivers.kawasaki.streamer import Feedback, StepLimits, StreamResult, StreamStatus
+from drivers.kawasaki.streaming import Streaming, streaming_for
 from drivers.kawasaki.timing import TimingStats
 from plans.recipe import Limits, Recipe
 
@@ -114,6 +115,7 @@ class Robot:
                  config: RobotConfig | None = None) -> None:
         self.command = command
         self.krnx = krnx
+        self.streaming: Streaming = streaming_for(krnx)
         self.config = config or RobotConfig()
         unit_axis(self.config.axis)
         self.controller: ControllerCheck | None = None  # set by connect()
@@ -205,12 +207,9 @@ class Robot:
 
     async def _plan(self, recipe: Recipe, start_pose: Pose,
                     base: Sequence[float]) -> StreamPlan:
-        krnx, config = self.krnx, self.config
-        if isinstance(krnx, ProcessKrnx):
-            return await asyncio.to_thread(krnx.plan, recipe, start_pose, config.axis, base,
-                                           config.robot)
-        return await asyncio.to_thread(plan_stream, krnx, recipe, start_pose, config.axis, base,
-                                       robot=config.robot)
+        config = self.config
+        return await asyncio.to_thread(self.streaming.plan, recipe, start_pose, config.axis,
+                                       base, config.robot)
 
     async def _require_ready(self, what: str) -> ControllerStatus:
         status = await self.command.status()
@@ -238,7 +237,6 @@ class TrialRun:
         self.robot, self.recipe, self.start_pose = robot, recipe, start_pose
         self._plan = plan
         self.result: RunResult | None = None
-        self._streamer: Streamer | None = None
         self._generator = self._generate()
 
     def __aiter__(self) -> AsyncIterator[Feedback]:
@@ -259,10 +257,7 @@ class TrialRun:
         await self._generator.aclose()
 
     def abort(self) -> None:
-        if self._streamer is not None:
-            self._streamer.stop()
-        elif isinstance(self.robot.krnx, ProcessKrnx):
-            self.robot.krnx.stop_stream()
+        self.robot.streaming.stop_stream()
 
     async def wait(self) -> RunResult:
         """Run to the end, discarding the feedback, and return the result."""
@@ -326,20 +321,16 @@ class TrialRun:
 
     def _stream_worker(self, plan: StreamPlan, loop: asyncio.AbstractEventLoop,
                        queue: asyncio.Queue[Feedback | StreamResult | BaseException]) -> None:
-        """The RT stream, in this thread (`Streamer`) or in the RT process (`ProcessKrnx`)."""
-        config, krnx = self.robot.config, self.robot.krnx
+        """The RT stream (`Robot.streaming`: in this thread, or in the RT process)."""
+        config = self.robot.config
 
         def post(item: Feedback | StreamResult | BaseException) -> None:
             loop.call_soon_threadsafe(queue.put_nowait, item)
 
-        options: dict[str, Any] = {"depth": config.buffer_depth,
-                                   "step_limits": config.step_limits(), "robot": config.robot}
         try:
-            if isinstance(krnx, ProcessKrnx):
-                post(krnx.stream(plan, on_feedback=post, **options))
-            else:
-                self._streamer = Streamer(krnx, plan, on_feedback=post, **options)
-                post(self._streamer.run())
+            post(self.robot.streaming.stream(plan, on_feedback=post, depth=config.buffer_depth,
+                                             step_limits=config.step_limits(),
+                                             robot=config.robot))
         except BaseException as exc:  # relayed to the consumer, raised there
             post(exc)
 

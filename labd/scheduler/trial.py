@@ -23,7 +23,7 @@ from drivers.kawasaki.faults import KawasakiError
 from drivers.kawasaki.planning import StreamPlan
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import RunResult
-from drivers.kawasaki.streamer import SEQ_MASK, Feedback
+from drivers.kawasaki.streamer import Feedback
 from labd.journal.records import ClaimedItem, TrialResult
 from labd.recorder import Recorder
 from labd.recorder.modes import FrameSelector, ImageRecording
@@ -143,7 +143,6 @@ class TrialRunner:
     _run: MotionRun | None = None
     _abort: _Abort | None = None
     _tail: asyncio.Event = field(default_factory=asyncio.Event)
-    _logged: int = 0
 
     def abort(self, reason: str, *, requeue: bool) -> None:
         """Controlled stop: the stream stops, the file is closed, the trial is `aborted`."""
@@ -299,15 +298,13 @@ class TrialRunner:
                       recording: TrialRecording) -> RunResult:
         ctx = self.ctx
         s, v, a = recipe.arrays
-        axis = ctx.geometry.axis
         self._run = ctx.robot.run(recipe, start_pose, plan)
-        self._logged = 0
         if self._abort is not None:
             self._run.abort()
         try:
             async with self._run as run:
                 async for fb in run:
-                    self._log_cycle(fb, s, v, a, axis, start_pose, recording)
+                    self._log_cycle(fb, s, v, a, recording)
                     if fb.sent % PROGRESS_EVERY == 0:
                         ctx.publish("trial.progress", {
                             "item_id": self.item.item_id, "phase": "motion",
@@ -318,16 +315,12 @@ class TrialRunner:
             self._run = None
 
     def _log_cycle(self, fb: Feedback, s: NDArray[np.float64], v: NDArray[np.float64],
-                   a: NDArray[np.float64], axis: NDArray[np.float64], start: Pose,
-                   recording: TrialRecording) -> None:
-        # Every sample sent since the last cycle, once each: while the FIFO fills, one cycle
-        # sends several; while it is full, none.
-        for i in range(self._logged, fb.sent):
-            seq = (fb.seq - (fb.sent - 1 - i)) & SEQ_MASK
-            pose = _pose_message(start.translated(s[i] * axis))
-            recording.setpoint(fb.t_ns, {"seq": seq, "s": float(s[i]), "v": float(v[i]),
-                                         "a": float(a[i]), "pose": pose})
-        self._logged = max(self._logged, fb.sent)
+                   a: NDArray[np.float64], recording: TrialRecording) -> None:
+        # the sample the driver sent in this cycle (at most one), as it reports it
+        if fb.index is not None and fb.target is not None:
+            i = fb.index
+            recording.setpoint(fb.t_ns, {"seq": fb.seq, "s": float(s[i]), "v": float(v[i]),
+                                         "a": float(a[i]), "pose": _pose_message(fb.target)})
         recording.feedback(fb.t_ns, {
             "pose": _pose_message(fb.actual_pose), "buffer_length": fb.buffer_length,
             "rtc_switch": fb.rtc_switch, "error_code": fb.error_code,
