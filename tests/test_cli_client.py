@@ -20,6 +20,7 @@ import pytest
 
 from labd.api import Client
 from labd.cli import main as labd
+from labd.cli.client import last_line
 from labd.cli.exits import ExitCode
 from labd.cli.watch import CampaignWatch, Snapshot, format_duration, trial_time_s
 from labd.config import load_settings
@@ -114,6 +115,14 @@ def test_history_newest_first_with_paging(api: Client,
     assert max(e["id"] for e in older["entries"]) < min(ids)
     code, out, _ = run(capsys, "history", "--limit", "1")
     assert code == 0 and "(older: labd history --before" in out
+
+
+def test_the_last_trial_line() -> None:
+    assert last_line({"status": "done", "peak_eta_measured_m": 0.01306,
+                      "peak_eta_predicted_m": 0.01792}) == (
+        "done, peak η 13.06 mm measured / 17.92 mm predicted")
+    assert last_line({"status": "failed", "error": "camera: no frame"}) == (
+        "failed: camera: no frame")
 
 
 def test_status_names_the_queue(api: Client, capsys: pytest.CaptureFixture[str]) -> None:

@@ -143,6 +143,8 @@ def status_command(args: argparse.Namespace) -> int:
         print_json(reply)
         return 0
     print(f"run:    {run_line(reply['run'])}")
+    if last := reply["run"].get("last"):
+        print(f"last:   {last_line(last)}")
     counts = reply["queue"]
     print("queue:  " + (", ".join(f"{n} {state}" for state, n in counts.items() if n)
                         or "empty"))
@@ -153,6 +155,17 @@ def status_command(args: argparse.Namespace) -> int:
         print(f"campaign {campaign['id']} {campaign['name']}: {campaign['state']},"
               f" {finished}/{total} trials finished")
     return 0
+
+
+def last_line(result: dict[str, Any]) -> str:
+    """The last trial's outcome: "done, peak η 13.06 mm measured / 17.92 mm predicted"."""
+    line = result["status"]
+    measured, predicted = result.get("peak_eta_measured_m"), result.get("peak_eta_predicted_m")
+    if measured is not None and predicted is not None:
+        line += f", peak η {measured * 1e3:.2f} mm measured / {predicted * 1e3:.2f} mm predicted"
+    if result.get("error"):
+        line += f": {result['error']}"
+    return line
 
 
 # -- queue ---------------------------------------------------------------------------------------
