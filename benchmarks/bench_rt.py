@@ -31,8 +31,8 @@ import cv2
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.krnx import KrnxApi, RtcInfo
-from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.planning import plan_stream
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.rt_process import ProcessKrnx

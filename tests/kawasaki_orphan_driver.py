@@ -14,7 +14,7 @@ import json
 import sys
 
 from drivers.kawasaki.command_client import CommandClient
-from drivers.kawasaki.krnx_emulator import EmulatorKrnx
+from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.robot import Robot
 from drivers.kawasaki.rt_process import ProcessKrnx
 from tests.kawasaki_helpers import cycloid

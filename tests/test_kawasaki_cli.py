@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from drivers.kawasaki.command_client import CommandClient
-from drivers.kawasaki.krnx_emulator import EmulatorKrnx
+from drivers.kawasaki.emulator_client import EmulatorKrnx
 from labd.cli import main
 
 

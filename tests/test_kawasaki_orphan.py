@@ -23,8 +23,8 @@ import pytest
 
 from drivers.kawasaki.command_client import CommandClient, ControllerStatus
 from drivers.kawasaki.emulator import Emulator
+from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.faults import KrnxError
-from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.robot import Robot
 from drivers.kawasaki.rt_process import ProcessKrnx
 from tests.kawasaki_helpers import cycloid

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from drivers.kawasaki.emulator import Emulator, EmulatorConfig
+from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.faults import KrnxError, NotReadyError
-from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.robot import Robot, RobotConfig
 from drivers.kawasaki.startup import MODSTABLE, check_controller, restore
 

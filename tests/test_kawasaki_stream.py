@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.kawasaki.emulator import Emulator, EmulatorConfig, EmulatorError
+from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.faults import (
     KinematicsError,
     KrnxError,
@@ -24,7 +25,6 @@ from drivers.kawasaki.faults import (
 from drivers.kawasaki.kinematics import HOME_JOINTS, Arm
 from drivers.kawasaki.krnx import KrnxApi, PathIkError, RtcInfo
 from drivers.kawasaki.krnx_codes import DRIVER_CYCLIC_KIND, CyclicKind, KrnxCode
-from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.planning import plan_stream
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import Robot, RobotConfig

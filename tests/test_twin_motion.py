@@ -28,9 +28,9 @@ import pytest
 
 from drivers.kawasaki.emulator import Emulator, EmulatorConfig
 from drivers.kawasaki.emulator.servo import Servo
+from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.kinematics import Arm
 from drivers.kawasaki.krnx import RtcInfo
-from drivers.kawasaki.krnx_emulator import EmulatorKrnx
 from drivers.kawasaki.planning import StreamPlan, plan_stream
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.streamer import Feedback, Streamer, StreamStatus

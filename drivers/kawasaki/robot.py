@@ -125,7 +125,7 @@ class Robot:
                      rt_process: bool = False) -> Robot:
         """A robot wired to an in-process `Emulator`'s loopback ports; with `rt_process`, the
         KRNX client and the streamer run in a child process (`ProcessKrnx`)."""
-        from drivers.kawasaki.krnx_emulator import EmulatorKrnx
+        from drivers.kawasaki.emulator_client import EmulatorKrnx
 
         command = CommandClient(*emulator.command_address,
                                 backoff=Backoff(initial=0.02, maximum=0.5))

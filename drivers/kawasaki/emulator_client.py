@@ -1,4 +1,5 @@
-"""`KrnxApi` over the emulator's RTC endpoint (rtc_wire.py; PROTOCOL.md).
+"""`KrnxApi` over the emulator's RTC endpoint: the client, in labd's process or its RT child.
+The server it talks to is `emulator/rtc_server.py` (rtc_wire.py; PROTOCOL.md).
 
 Like libkrnx, the state getters read the latest cyclic data the controller pushed (no round trip),
 the prime/send pair is one frame per sample, and the cold calls are request/response. Socket
