@@ -20,7 +20,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from drivers.twin.liquid import LiquidTruth
 from labd.cli import main
+from labd.config import Settings
 from labd.datasets.format import SERIES, TRIAL_COUNTS, TRIAL_TEXT
 from labd.datasets.splits import recipe_hash
 from labd.journal import Journal
@@ -308,3 +310,27 @@ def test_reextract_runs_the_current_vision_on_the_recorded_frames(recorded, buil
     assert both.sum() > 100
     np.testing.assert_allclose(again["eta"][both], built["eta"][both], atol=5e-5)
     np.testing.assert_array_equal(again["acc"], built["acc"])
+
+
+def test_eta_is_the_twins_liquid_driven_by_the_commanded_motion_after_its_latency(
+        recorded, built) -> None:
+    """An independent check of the physics: the twin's truth run here on the file's `acc`
+    matches the file's η once shifted by the pipeline's latency (the RTC FIFO, 8 × 4 ms in
+    simulation, and the servo's tracking lag), which the dataset keeps as it was measured."""
+    settings = Settings()
+    truth = LiquidTruth(settings.msd_model(), settings.twin)
+    for row in range(len(built["name"])):
+        n = int(built["n_valid"][row])
+        mask = built["mask"][row, :n]
+        if mask.sum() < 50:
+            continue  # the VM dropped nearly every frame of this trial
+        measured = built["eta"][row, :n][mask]
+        fits = []
+        for lag in range(0, 31):  # 0 to 120 ms
+            acc = np.concatenate([np.zeros(lag), built["acc"][row, :n - lag].astype(float)])
+            error = measured - truth.simulate(acc, 0.004)[mask]
+            fits.append((float(np.sqrt(np.mean(error**2))), lag * 4))
+        rms, lag_ms = min(fits)
+        peak = float(np.max(np.abs(measured)))
+        assert 16 <= lag_ms <= 100, fits
+        assert rms < 0.15 * peak, (rms, peak, lag_ms)
