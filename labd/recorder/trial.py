@@ -23,7 +23,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -210,25 +210,28 @@ class TrialRecording:
             return False
         return self._put_json(topics.CAMERA_BAND_GEOMETRY, t_ns, geometry, sequence % _UINT32)
 
-    def setpoint(self, t_ns: int, setpoint: dict[str, Any]) -> bool:
-        """Queue a setpoint (fields of `topics.Setpoint`); its `seq` is the message sequence."""
-        message = topics.Setpoint.model_validate(setpoint)
+    def setpoint(self, t_ns: int, setpoint: topics.Setpoint | dict[str, Any]) -> bool:
+        """Queue a setpoint (a `topics.Setpoint`, or its fields, which are validated); its `seq`
+        is the message sequence."""
+        message = _typed(topics.Setpoint, setpoint)
         return self._put_json(topics.ROBOT_SETPOINT, t_ns, message, message.seq % _UINT32)
 
-    def feedback(self, t_ns: int, feedback: dict[str, Any]) -> bool:
-        """Queue a controller read-back (fields of `topics.Feedback`)."""
-        return self._put_json(topics.ROBOT_FEEDBACK, t_ns, topics.Feedback.model_validate(feedback))
+    def feedback(self, t_ns: int, feedback: topics.Feedback | dict[str, Any]) -> bool:
+        """Queue a controller read-back (a `topics.Feedback`, or its fields)."""
+        return self._put_json(topics.ROBOT_FEEDBACK, t_ns, _typed(topics.Feedback, feedback))
 
-    def eta(self, t_ns: int, surface: dict[str, Any]) -> bool:
-        """Queue one frame's measured surface (fields of `topics.SurfaceEta`). `t_ns` should be
-        the frame's host time so η lines up with its image; `frame_id` is the sequence. None
-        values (what the vision pipeline reports for NaN) are left out of the message."""
-        message = topics.SurfaceEta.model_validate(surface)
+    def eta(self, t_ns: int, surface: topics.SurfaceEta | dict[str, Any]) -> bool:
+        """Queue one frame's measured surface (a `topics.SurfaceEta`, or its fields). `t_ns`
+        should be the frame's host time so η lines up with its image; `frame_id` is the
+        sequence. None values (what the vision pipeline reports for NaN) are left out of the
+        message."""
+        message = _typed(topics.SurfaceEta, surface)
         return self._put_json(topics.SLOSH_ETA, t_ns, message, message.frame_id % _UINT32)
 
-    def model_eta(self, t_ns: int, predictions: dict[str, Any]) -> bool:
-        """Queue the models' predicted η (m), e.g. {"analytic": …, "enhanced": …}."""
-        return self._put_json(topics.MODEL_ETA, t_ns, topics.ModelEta.model_validate(predictions))
+    def model_eta(self, t_ns: int, predictions: topics.ModelEta | dict[str, Any]) -> bool:
+        """Queue the models' predicted η (m): a `topics.ModelEta`, or its fields, e.g.
+        {"analytic": …, "enhanced": …}."""
+        return self._put_json(topics.MODEL_ETA, t_ns, _typed(topics.ModelEta, predictions))
 
     def event(self, t_ns: int, kind: str, **detail: Any) -> bool:
         """Queue a trial event: `kind` one of started, motion_done, settled, aborted, fault,
@@ -428,6 +431,14 @@ class TrialRecording:
             if self._error is None:
                 self._error = exc
         self._file.abandon()
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _typed(model: type[M], message: M | dict[str, Any]) -> M:
+    """A message the scheduler built (validated when it was made) as it is; fields, validated."""
+    return message if isinstance(message, model) else model.model_validate(message)
 
 
 def _non_negative_int(value: Any, name: str) -> int:

@@ -17,10 +17,10 @@ from labd.vision.fit import SurfaceFit
 _ETA_FIELDS = frozenset(SurfaceEta.model_fields) - {"frame_id"}
 
 
-def surface_message(frame_id: int, fit: SurfaceFit) -> dict[str, object]:
+def surface_message(frame_id: int, fit: SurfaceFit) -> SurfaceEta:
     """The `/slosh/eta` message for one frame's fit (unmeasured numbers left out)."""
     values = {k: v for k, v in fit.as_dict().items() if k in _ETA_FIELDS and v is not None}
-    return {"frame_id": frame_id, **values}
+    return SurfaceEta.model_validate({"frame_id": frame_id, **values})
 
 
 @dataclass

@@ -24,8 +24,8 @@ from drivers.kawasaki.planning import StreamPlan
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.robot import RunResult
 from drivers.kawasaki.streamer import Feedback
-from labd.journal.records import ClaimedItem, TrialResult
-from labd.recorder import Recorder
+from labd.journal.records import ClaimedItem, TrialResult, TrialStatus
+from labd.recorder import Recorder, topics
 from labd.recorder.modes import FrameSelector, ImageRecording
 from labd.recorder.trial import RecorderError, TrialRecording
 from labd.scheduler.capture import TrialCapture
@@ -265,33 +265,33 @@ class TrialRunner:
                 fault = CameraError(f"{ctx.pump.last_fault}; the trial's frames are incomplete")
                 recording.event(time.monotonic_ns(), "fault", reason=str(fault))
 
-        status = ("aborted" if self._abort is not None
-                  else "failed" if fault is not None else "done")
-        row = self._score(recipe, result, capture, recording, details)
+        status: TrialStatus = ("aborted" if self._abort is not None
+                               else "failed" if fault is not None else "done")
         error = (self._abort.reason if self._abort is not None
                  else str(fault) if fault is not None else None)
         recording.event(time.monotonic_ns(), "finished", status=status)
-        row.update(status=status, started_at=started_wall, finished_at=time.time(), error=error)
+        trial = self._score(recipe, result, capture, recording, details).model_copy(
+            update={"status": status, "started_at": started_wall, "finished_at": time.time(),
+                    "error": error})
         try:
-            path = await asyncio.wrap_future(recording.finish(row, status))
+            path = await asyncio.wrap_future(
+                recording.finish(trial.model_dump(mode="json"), status))
         except RecorderError as exc:
             # The disk failed the file (full, I/O error): the trial fails, the daemon goes on,
             # and the campaign pauses, since the next trial would meet the same disk.
             path = await salvage(recording.part_path)
             fault = DiskError(disk_failure_reason(exc))
-            status, error = "failed", str(fault)
-            row.update(status=status, error=error)
+            trial = trial.model_copy(update={"status": "failed", "error": str(fault)})
             log.error("trial.recording_failed", error=str(exc), kept=str(path))
-        row["file_path"] = str(path)
+        trial = trial.model_copy(update={"file_path": str(path)})
         outcome = TrialOutcome(
-            TrialResult(**{k: row[k] for k in TrialResult.model_fields if k in row}),
-            requeue=(self._abort.requeue if self._abort is not None and status == "aborted"
-                     else False),
-            fault=fault if self._abort is None or status == "failed" else None)
+            trial, requeue=self._abort.requeue if trial.status == "aborted" and self._abort
+            else False,
+            fault=fault if self._abort is None or trial.status == "failed" else None)
         with contextlib.suppress(KawasakiError):
             outcome.end_position_m = ctx.geometry.position_of(await ctx.robot.pose())
-        ctx.publish("trial.finished", {"item_id": item.item_id, "status": status,
-                                       "file": str(path), **_public(row)})
+        ctx.publish("trial.finished", {"item_id": item.item_id, "status": trial.status,
+                                       "file": str(path), **_public(trial)})
         return outcome
 
     async def _stream(self, recipe: Recipe, start_pose: Pose, plan: StreamPlan,
@@ -319,15 +319,17 @@ class TrialRunner:
         # the sample the driver sent in this cycle (at most one), as it reports it
         if fb.index is not None and fb.target is not None:
             i = fb.index
-            recording.setpoint(fb.t_ns, {"seq": fb.seq, "s": float(s[i]), "v": float(v[i]),
-                                         "a": float(a[i]), "pose": _pose_message(fb.target)})
-        recording.feedback(fb.t_ns, {
-            "pose": _pose_message(fb.actual_pose), "buffer_length": fb.buffer_length,
-            "rtc_switch": fb.rtc_switch, "error_code": fb.error_code,
-            "seq": fb.seq if fb.seq >= 0 else None})
+            recording.setpoint(fb.t_ns, topics.Setpoint(
+                seq=fb.seq, s=float(s[i]), v=float(v[i]), a=float(a[i]),
+                pose=_pose_message(fb.target)))
+        recording.feedback(fb.t_ns, topics.Feedback(
+            pose=_pose_message(fb.actual_pose), buffer_length=fb.buffer_length,
+            rtc_switch=fb.rtc_switch, error_code=fb.error_code,
+            seq=fb.seq if fb.seq >= 0 else None))
 
     def _score(self, recipe: Recipe, result: RunResult | None, capture: TrialCapture,
-               recording: TrialRecording, details: dict[str, Any]) -> dict[str, Any]:
+               recording: TrialRecording, details: dict[str, Any]) -> TrialResult:
+        """The trial's measurements and metrics (status and times are the caller's)."""
         ctx = self.ctx
         sent = result.samples_sent if result is not None else 0
         _, _, a = recipe.arrays
@@ -343,7 +345,7 @@ class TrialRunner:
             learned = predict(ctx.learned, commanded, recipe.dt, start_ns, recipe.settle_s)
             series[ctx.learned.name] = learned.eta_m.tolist()
         for k, t in enumerate(prediction.times_ns.tolist()):
-            recording.model_eta(t, {name: values[k] for name, values in series.items()})
+            recording.model_eta(t, topics.ModelEta(**{name: v[k] for name, v in series.items()}))
         times, measured = capture.measured()
         metrics = trial_metrics(prediction, times, measured)
         if learned is not None and ctx.learned is not None:
@@ -368,26 +370,26 @@ class TrialRunner:
                                  "max_s": timing.period_error_max,
                                  "missed_cycles": timing.missed_cycles}
         details["recorder"] = {"dropped": recording.stats().messages_dropped}
-        return {
-            "peak_eta_measured_m": float(np.max(np.abs(measured))) if measured.size else None,
-            "peak_eta_predicted_m": prediction.peak_m,
-            "metrics": metrics or {},
-            "frame_drops": capture.drops,
-            "stream_jitter_p99_s": timing.period_error_p99 if timing is not None else None,
-            "details": details,
-        }
+        return TrialResult(
+            status="failed",  # a placeholder until the caller sets how the trial ended
+            peak_eta_measured_m=float(np.max(np.abs(measured))) if measured.size else None,
+            peak_eta_predicted_m=prediction.peak_m, metrics=metrics or {},
+            frame_drops=capture.drops,
+            stream_jitter_p99_s=timing.period_error_p99 if timing is not None else None,
+            details=details)
 
 
-def _pose_message(pose: Pose) -> dict[str, float]:
+def _pose_message(pose: Pose) -> topics.PoseXyzoat:
     x, y, z, o, a, t = pose.to_xyzoat_mm_deg()
-    return {"x_mm": x, "y_mm": y, "z_mm": z, "o_deg": o, "a_deg": a, "t_deg": t}
+    return topics.PoseXyzoat(x_mm=x, y_mm=y, z_mm=z, o_deg=o, a_deg=a, t_deg=t)
 
 
 def _settle_detail(outcome: SettleOutcome) -> dict[str, Any]:
     return {"mode": outcome.mode, "waited_s": outcome.waited_s, "timed_out": outcome.timed_out}
 
 
-def _public(row: dict[str, Any]) -> dict[str, Any]:
-    keys = ("peak_eta_measured_m", "peak_eta_predicted_m", "metrics", "frame_drops",
-            "stream_jitter_p99_s", "error")
-    return {k: row.get(k) for k in keys}
+def _public(trial: TrialResult) -> dict[str, Any]:
+    """The result's fields that go out with the `trial.finished` event."""
+    return trial.model_dump(mode="json", include={
+        "peak_eta_measured_m", "peak_eta_predicted_m", "metrics", "frame_drops",
+        "stream_jitter_p99_s", "error"})
