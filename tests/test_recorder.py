@@ -3,9 +3,11 @@ base, images, JSON against its schema, metadata, attachment, index, naming."""
 
 from __future__ import annotations
 
+import gc
 import json
 import re
 import time
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -292,3 +294,20 @@ def assert_conforms(value: Any, schema: dict[str, Any], where: str) -> None:
                 assert extra is not False, f"{where}: {key} is not in the schema"
                 if isinstance(extra, dict):
                     assert_conforms(item, extra, f"{where}.{key}")
+
+
+def test_a_finished_recording_is_not_kept_alive_by_the_recorder(tmp_path: Path) -> None:
+    # The soak (benchmarks/bench_soak.py) found the daemon's memory growing by ~40 kB a trial:
+    # the recorder held every finished recording (its opening records, config and all).
+    recorder = Recorder(tmp_path)
+
+    def one_trial(seq: int) -> TrialRecording:
+        recording = recorder.open_trial(CAMPAIGN, seq, "leak", recipe_json=json.dumps(RECIPE),
+                                        config=CONFIG, calibration=None)
+        recording.finish({}, "done").result(timeout=30)
+        return recording
+
+    finished = weakref.ref(one_trial(1))
+    one_trial(2)
+    gc.collect()
+    assert finished() is None

@@ -87,6 +87,7 @@ class Recorder:
             attachment_time_ns=started_wall_ns,
             models=metadata.encode(models, "models") if models else None,
         )
+        self._forget_closed()  # else every finished trial stays referenced: a slow leak
         recording = TrialRecording(TrialFile(final, opening, compression=self._compression),
                                    clock, queue_bytes=self._queue_bytes,
                                    flush_interval_s=self._flush_interval_s,

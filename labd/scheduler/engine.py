@@ -171,7 +171,10 @@ class RunEngine:
         budget = self._ctx.disk
         if budget is None:
             return False
-        reason = await asyncio.to_thread(budget.shortfall, item.recipe)
+        try:
+            reason = await asyncio.to_thread(budget.shortfall, item.recipe)
+        except OSError as exc:  # the data folder is gone or unreadable: nowhere to record
+            reason = f"disk: cannot read the free space of {budget.data_dir}: {exc}"
         if reason is None:
             return False
         await self._journal.run(Journal.release, item.item_id, reason)
