@@ -270,9 +270,8 @@ class TrialRunner:
         error = (self._abort.reason if self._abort is not None
                  else str(fault) if fault is not None else None)
         recording.event(time.monotonic_ns(), "finished", status=status)
-        trial = self._score(recipe, result, capture, recording, details).model_copy(
-            update={"status": status, "started_at": started_wall, "finished_at": time.time(),
-                    "error": error})
+        trial = self._score(recipe, result, capture, recording, details, status=status,
+                            started_at=started_wall, error=error)
         try:
             path = await asyncio.wrap_future(
                 recording.finish(trial.model_dump(mode="json"), status))
@@ -284,9 +283,9 @@ class TrialRunner:
             trial = trial.model_copy(update={"status": "failed", "error": str(fault)})
             log.error("trial.recording_failed", error=str(exc), kept=str(path))
         trial = trial.model_copy(update={"file_path": str(path)})
+        aborted = self._abort if trial.status == "aborted" else None
         outcome = TrialOutcome(
-            trial, requeue=self._abort.requeue if trial.status == "aborted" and self._abort
-            else False,
+            trial, requeue=aborted is not None and aborted.requeue,
             fault=fault if self._abort is None or trial.status == "failed" else None)
         with contextlib.suppress(KawasakiError):
             outcome.end_position_m = ctx.geometry.position_of(await ctx.robot.pose())
@@ -328,8 +327,9 @@ class TrialRunner:
             seq=fb.seq if fb.seq >= 0 else None))
 
     def _score(self, recipe: Recipe, result: RunResult | None, capture: TrialCapture,
-               recording: TrialRecording, details: dict[str, Any]) -> TrialResult:
-        """The trial's measurements and metrics (status and times are the caller's)."""
+               recording: TrialRecording, details: dict[str, Any], *, status: TrialStatus,
+               started_at: float, error: str | None) -> TrialResult:
+        """The trial's result row: how it ended (given), its measurements and metrics."""
         ctx = self.ctx
         sent = result.samples_sent if result is not None else 0
         _, _, a = recipe.arrays
@@ -371,7 +371,7 @@ class TrialRunner:
                                  "missed_cycles": timing.missed_cycles}
         details["recorder"] = {"dropped": recording.stats().messages_dropped}
         return TrialResult(
-            status="failed",  # a placeholder until the caller sets how the trial ended
+            status=status, started_at=started_at, finished_at=time.time(), error=error,
             peak_eta_measured_m=float(np.max(np.abs(measured))) if measured.size else None,
             peak_eta_predicted_m=prediction.peak_m, metrics=metrics or {},
             frame_drops=capture.drops,
