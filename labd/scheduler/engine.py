@@ -156,14 +156,15 @@ class RunEngine:
             return await runner.run()
         except Exception as exc:
             log.exception("trial.crashed")
-            for future in self._ctx.recorder.abort_all(f"the trial crashed: {exc!r}"):
+            for future in self._ctx.recorder.abort_all(f"the trial crashed: {exc!r}"[:500]):
                 with contextlib.suppress(Exception):
                     await asyncio.wrap_future(future)
             # An unexpected error may say the station is in a state nobody planned for: pause
             # so that a person looks before the next trial moves the arm.
+            reason = f"internal error ({type(exc).__name__}) in the trial; see the labd log"
             return TrialOutcome(
                 TrialResult(status="failed", started_at=started, finished_at=time.time(),
-                            error=f"internal error: {exc!r}"[:4000]), fault=exc)
+                            error=reason), fault=RuntimeError(reason))
 
     async def _disk_is_short(self, item: ClaimedItem) -> bool:
         """If the claimed trial's file would not fit on the data disk, put it back unstarted

@@ -361,8 +361,8 @@ class TrialRunner:
             truth_t = np.asarray(capture.truth_times_ns)
             ok = np.isin(truth_t, times)
             if ok.any():
-                error = measured - np.asarray(capture.truth_m)[ok]
-                details["vision_error_rms_m"] = float(np.sqrt(np.mean(error**2)))
+                vision_error = measured - np.asarray(capture.truth_m)[ok]
+                details["vision_error_rms_m"] = float(np.sqrt(np.mean(vision_error**2)))
         timing = result.timing if result is not None else None
         if timing is not None:
             details["stream"] = {"cycles": timing.cycles, "p50_s": timing.period_error_p50,
