@@ -5,12 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from labd.cli import main
 from labd.datasets.generate import estimate, generate_recipes
-from plans.acquisition import SEED_MIX
+from plans.acquisition import SEED_MIX, Mix
 from plans.campaign import CampaignPolicy, load_campaign
-from plans.kinds import kind_of
+from plans.kinds import KINDS, kind_of
 from plans.models import EXAMPLE_TANK, MSDModel
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -69,3 +71,16 @@ def test_estimate_adds_up() -> None:
     model_rule = CampaignPolicy(settle={"mode": "model"})
     assert estimate(recipes, MODEL, model_rule, 1, 1.0).settle_wait_s == pytest.approx(
         5 * MODEL.settle_time(4.0))
+
+
+@settings(max_examples=80, deadline=None)
+@given(count=st.integers(1, 20_000),
+       shares=st.lists(st.floats(0, 10, allow_nan=False), min_size=len(KINDS),
+                       max_size=len(KINDS)).filter(lambda xs: sum(xs) > 1e-6))
+def test_mix_counts_are_whole_and_closest_to_the_shares(count: int, shares: list[float]) -> None:
+    mix = Mix.model_validate(dict(zip(KINDS, shares, strict=True)))
+    counts = mix.counts(count)
+    assert sum(counts.values()) == count and min(counts.values()) >= 0
+    total = sum(shares)
+    for kind, share in zip(KINDS, shares, strict=True):
+        assert abs(counts[kind] - count * share / total) < 1 + 1e-9
