@@ -1,0 +1,271 @@
+"""Learning across trials (iterative learning control): repeat one motion, measure, correct.
+
+A plan is only as good as its model: the analytic time-optimal 0.6 m move (1.272 s) measures about
+7.6 mm against its 5 mm limit on a flask that sloshes more than the model says. A `LearningLoop`
+runs the campaign option `learn = { target = "time", eta_max = 0.005, trials = 5 }`: the first
+trial is planned on the model it has; after each trial the measured η updates a correction for
+that motion, and the next trial is re-planned with it. Two corrections:
+
+- **tightened limit** (target "time"): the measured peak is close to proportional to the limit
+  the plan was made for, so the next plan's limit is found by a secant step on (planned limit,
+  measured peak) towards the middle of the accepted band (a ratio step from the first trial).
+  The duration follows: a flask that sloshes more gets a longer move, one that sloshes less a
+  shorter one. The loop stops when the measured peak is in [(1 − band)·eta_max, eta_max].
+- **error model** (target "slosh", fixed duration; or time with `correction = "model"`): the
+  scalings of the model's frequency, damping and gain, and a delay, that minimise the
+  measured-minus-predicted error over every trial so far (least squares on the exact kernel,
+  `plans.models.kernel`), and the next motion is planned on the fitted model. A non-parametric
+  error series e(t) added to the prediction (classic ILC) was tried first and does not converge
+  here: the twin's delay and frequency shift make e depend on the motion itself. It stops when
+  the measured cost stops falling.
+
+Every plan goes through the convex planners and `to_recipe`, so every motion limit holds however
+large or noisy the measured error is; a correction that leaves no feasible motion keeps the
+previous (valid) recipe instead and says so.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Self
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy.optimize import least_squares
+
+from plans.models import MSDModel
+from plans.models.kernel import Scalings, simulate_scaled
+from plans.models.scaled import ScaledMSDModel
+from plans.ocp.errors import PlanningError
+from plans.ocp.plan import plan
+from plans.ocp.problem import OCPProblem
+from plans.recipe import Limits, Recipe
+
+FloatArray = NDArray[np.float64]
+
+LIMIT_RANGE = (0.2, 2.0)
+"""The planned limit stays within these multiples of eta_max, whatever was measured."""
+
+FIT_RANGE = (0.5, 2.0)
+"""Each fitted factor (frequency, damping, gain) stays within these multiples of the model's."""
+
+MAX_DELAY_S = 0.1
+"""The longest delay (s) the fit may find."""
+
+
+class LearnSpec(BaseModel):
+    """The campaign option `learn = {...}`: what to learn, for which limit, with how many trials.
+
+    `band` is the accepted fraction below eta_max: the loop has converged when the measured peak
+    lies in [(1 − band)·eta_max, eta_max]. `duration` (s) is required for target "slosh" only.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    target: Literal["time", "slosh"] = "time"
+    eta_max: float = Field(default=0.005, gt=0, le=0.05, allow_inf_nan=False)
+    trials: int = Field(default=5, ge=1, le=50)
+    band: float = Field(default=0.05, gt=0, lt=1, allow_inf_nan=False)
+    distance: float = Field(default=0.6, allow_inf_nan=False)
+    duration: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+    settle: float = Field(default=1.0, ge=0, le=60, allow_inf_nan=False)
+    correction: Literal["limit", "model"] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.target == "slosh" and self.duration is None:
+            raise ValueError("learn.duration is required for target 'slosh'")
+        if self.target == "time" and self.duration is not None:
+            raise ValueError("learn.duration must not be given for target 'time'")
+        if self.target == "slosh" and self.correction == "limit":
+            raise ValueError("learn.correction 'limit' needs target 'time' (a slosh plan at a "
+                             "fixed duration has no limit to move)")
+        return self
+
+    @property
+    def method(self) -> str:
+        """The correction used: "limit" for time, "model" for slosh unless set."""
+        return self.correction or ("limit" if self.target == "time" else "model")
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One trial of the loop as the journal keeps it (SI units)."""
+
+    index: int
+    recipe_name: str
+    duration_s: float
+    planned_limit_m: float
+    predicted_peak_m: float
+    measured_peak_m: float
+    measured_residual_m: float
+    measured_cost: float
+    in_band: bool
+    action: str
+
+
+@dataclass(frozen=True)
+class Step:
+    """What the loop decided after a trial: the next recipe, or done (and why)."""
+
+    record: IterationRecord
+    next_recipe: Recipe | None
+    done: bool
+    reason: str
+
+
+@dataclass
+class LearningLoop:
+    """The state of one learning loop over the trials of one motion."""
+
+    spec: LearnSpec
+    model: MSDModel
+    limits: Limits = field(default_factory=Limits)
+    name: str = "learn"
+    records: list[IterationRecord] = field(default_factory=list)
+    _recipe: Recipe | None = None
+    _limit: float = 0.0
+    _trials: list[tuple[FloatArray, FloatArray]] = field(default_factory=list)
+    _history: list[tuple[float, float]] = field(default_factory=list)
+    _best_cost: float = math.inf
+
+    def problem(self, eta_max: float) -> OCPProblem:
+        s = self.spec
+        return OCPProblem(goal=s.target, distance=s.distance, duration=s.duration,
+                          eta_max=eta_max, settle=s.settle, limits=self.limits,
+                          model=self.model)
+
+    def first_plan(self) -> Recipe:
+        """Trial 1: planned on the model as it is, for the limit itself."""
+        self._limit = self.spec.eta_max
+        self._recipe = plan(self.problem(self._limit), name=f"{self.name}-1")
+        return self._recipe
+
+    @property
+    def recipe(self) -> Recipe:
+        if self._recipe is None:
+            raise RuntimeError("call first_plan() before observe()")
+        return self._recipe
+
+    def observe(self, measured_eta: ArrayLike) -> Step:
+        """Take the measured η (m) of the last trial, on its recipe's grid over the motion and
+        the settle window (NaN where no trusted frame), and decide the next trial."""
+        recipe = self.recipe
+        n_window = recipe.n_samples + round(self.spec.settle / recipe.dt)
+        measured = _as_window(measured_eta, n_window)
+        peak = float(np.nanmax(np.abs(measured)))
+        residual = float(np.nanmax(np.abs(measured[recipe.n_samples:]), initial=0.0))
+        cost = _measured_cost(self.problem(self.spec.eta_max), measured)
+        low = (1.0 - self.spec.band) * self.spec.eta_max
+        in_band = low <= peak <= self.spec.eta_max
+        index = len(self.records) + 1
+        predicted = float(recipe.meta.get("predicted_eta_peak", math.nan))
+        planned_for = self._limit
+
+        def record(action: str) -> IterationRecord:
+            r = IterationRecord(index, recipe.name, recipe.duration, planned_for, predicted,
+                                peak, residual, cost, in_band, action)
+            self.records.append(r)
+            return r
+
+        if self.spec.method == "limit" and in_band:
+            return Step(record("converged"), None, True, "measured peak within the band")
+        if self.spec.method == "model" and self.spec.target == "slosh" \
+                and cost >= self._best_cost * 0.99:
+            return Step(record("converged"), None, True, "the measured cost stopped falling")
+        if index >= self.spec.trials:
+            return Step(record("budget spent"), None, True, f"{self.spec.trials} trials run")
+        self._best_cost = min(self._best_cost, cost)
+        if self.spec.method == "limit":
+            next_recipe, action = self._tighten(peak, index)
+        else:
+            next_recipe, action = self._identify(measured, index)
+        self._recipe = next_recipe
+        return Step(record(action), next_recipe, False, action)
+
+    # ---- the two corrections ------------------------------------------------------------
+
+    def _tighten(self, peak: float, index: int) -> tuple[Recipe, str]:
+        """Re-plan for the limit that should make the measured peak the band's middle."""
+        aim = (1.0 - self.spec.band / 2) * self.spec.eta_max
+        self._history.append((self._limit, peak))
+        limit = self._limit * aim / peak if peak > 0 else self._limit * LIMIT_RANGE[1]
+        if len(self._history) >= 2:
+            (l0, p0), (l1, p1) = self._history[-2:]
+            proportional = p1 / l1
+            # The secant only where its slope is plausible against the proportional one: the
+            # grid of durations and the settle window make the peak locally flat or jumpy in
+            # the limit, and a secant through two nearly equal peaks would jump far away.
+            if l1 != l0 and 0.3 <= ((p1 - p0) / (l1 - l0)) / proportional <= 3.0:
+                limit = l1 + (aim - p1) * (l1 - l0) / (p1 - p0)
+        low, high = (f * self.spec.eta_max for f in LIMIT_RANGE)
+        limit = float(np.clip(limit, low, high))
+        try:
+            recipe = plan(self.problem(limit), name=f"{self.name}-{index + 1}")
+        except PlanningError as exc:
+            return self.recipe, f"kept the previous plan: limit {limit * 1e3:.3f} mm ({exc})"
+        self._limit = limit
+        return recipe, f"re-planned for limit {limit * 1e3:.3f} mm"
+
+    def _identify(self, measured: FloatArray, index: int) -> tuple[Recipe, str]:
+        """Fit the model's scalings to every trial so far, and re-plan on the fitted model."""
+        padded = np.concatenate([np.asarray(self.recipe.a),
+                                 np.zeros(len(measured) - self.recipe.n_samples)])
+        self._trials.append((padded, measured))
+        fitted = identify(self.model, self._trials, self.recipe.dt)
+        problem = self.problem(self.spec.eta_max).model_copy(update={"model": fitted})
+        try:
+            recipe = plan(problem, name=f"{self.name}-{index + 1}")
+        except PlanningError as exc:
+            return self.recipe, f"kept the previous plan: the fitted model has none ({exc})"
+        return recipe, (f"re-planned on the fitted model: frequency × "
+                        f"{fitted.frequency_scale:.3f}, damping × {fitted.damping_scale:.3f}, "
+                        f"gain × {fitted.gain_scale:.3f}")
+
+
+def identify(model: MSDModel, trials: list[tuple[FloatArray, FloatArray]],
+             dt: float) -> ScaledMSDModel:
+    """The scalings of `model` (frequency, damping, gain, and a delay) that best explain the
+    measured η of `trials` ((acc, eta) pairs, m/s² and m, NaN where unmeasured), by least
+    squares on the exact kernel; each factor stays within `FIT_RANGE`."""
+    acc = np.vstack([a for a, _ in trials])
+    eta = np.vstack([y for _, y in trials])
+    seen = np.isfinite(eta)
+    low, high = np.log(FIT_RANGE[0]), np.log(FIT_RANGE[1])
+
+    def scalings(x: FloatArray) -> Scalings:
+        one = np.ones(len(trials))
+        return Scalings(np.exp(x[0]) * one, np.exp(x[1]) * one, np.exp(x[2]) * one,
+                        x[3] * one, one)
+
+    def residual(x: FloatArray) -> FloatArray:
+        predicted = simulate_scaled(model, acc, scalings(x), dt, np)
+        return (predicted - np.where(seen, eta, 0.0))[seen] / 1e-3
+
+    # Start off the delay's bound (from exactly on it the trust-region method does not move) and
+    # tell it each variable's natural scale.
+    fit = least_squares(residual, np.array([0.0, 0.0, 0.0, 0.1 * MAX_DELAY_S]),
+                        bounds=([low, low, low, 0.0], [high, high, high, MAX_DELAY_S]),
+                        x_scale=[0.1, 0.3, 0.1, 0.1 * MAX_DELAY_S])
+    return ScaledMSDModel.from_scalings(model, scalings(fit.x))
+
+
+def _as_window(eta: ArrayLike, n_window: int) -> FloatArray:
+    y = np.asarray(eta, dtype=np.float64).reshape(-1)
+    if y.size < n_window:
+        raise ValueError(f"measured_eta has {y.size} samples, the motion and settle window "
+                         f"need {n_window}")
+    y = y[:n_window]
+    if not np.isfinite(y).any():
+        raise ValueError("measured_eta has no finite sample: nothing was measured")
+    if np.isinf(y).any():
+        raise ValueError("measured_eta must not hold ±inf")
+    return y
+
+
+def _measured_cost(problem: OCPProblem, eta: FloatArray) -> float:
+    """The η part of J (s) from a measured series (NaN samples skipped)."""
+    scaled = eta[np.isfinite(eta)] / problem.eta_reference
+    return float(problem.dt * problem.weights.eta * scaled @ scaled)

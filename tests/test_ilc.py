@@ -1,0 +1,158 @@
+"""Learning across trials on the twin's liquid truth (the planner never sees it): the tightened
+limit for the time goal, the fitted error model for slosh, and limits that hold whatever the
+measurement says (hypothesis)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
+from plans.ilc import LearningLoop, LearnSpec, identify
+from plans.models import EXAMPLE_TANK, MSDModel
+from plans.ocp import OCPProblem
+from plans.ocp.feasibility import min_peak, prediction_for
+from plans.ocp.prediction import hit_endpoints
+from plans.recipe import Limits, Recipe
+
+MODEL = MSDModel(tank=EXAMPLE_TANK)
+SLOSHIER = LiquidTruthConfig(gain_scale=1.2, frequency_scale=0.95)
+DT = 0.004
+
+
+def _measure(truth: LiquidTruth, recipe: Recipe, settle_s: float = 1.0) -> np.ndarray:
+    a = np.concatenate([np.asarray(recipe.a), np.zeros(round(settle_s / DT))])
+    return truth.simulate(a, DT)
+
+
+def _run(loop: LearningLoop, truth: LiquidTruth) -> list:
+    recipe = loop.first_plan()
+    while True:
+        step = loop.observe(_measure(truth, recipe))
+        if step.done:
+            return loop.records
+        recipe = step.next_recipe
+
+
+def shortest_true_duration(truth: LiquidTruth, eta_max: float = 0.005) -> float:
+    """The shortest duration (s) at which the calmest motion the model knows (its min-peak
+    motion) keeps the twin's true peak, over the motion and a 1 s window, under eta_max: a
+    bisection on the number of samples, from the truth."""
+    problem = OCPProblem(goal="time", distance=0.6, eta_max=eta_max)
+    prediction = prediction_for(problem)
+
+    def true_peak(n: int) -> float:
+        acc = hit_endpoints(min_peak(problem, n, prediction).acc, DT, 0.6)
+        padded = np.concatenate([acc, np.zeros(problem.settle_samples)])
+        return float(np.max(np.abs(truth.simulate(padded, DT))))
+
+    low, high = 250, 600  # 1.0 s fails, 2.4 s passes (checked below)
+    assert true_peak(low) > eta_max >= true_peak(high)
+    while high - low > 1:
+        mid = (low + high) // 2
+        low, high = (low, mid) if true_peak(mid) <= eta_max else (mid, high)
+    return high * DT
+
+
+def test_the_time_loop_on_a_sloshier_flask_lands_in_the_band_near_the_true_optimum() -> None:
+    truth = LiquidTruth(MODEL, SLOSHIER)
+    records = _run(LearningLoop(LearnSpec(target="time", eta_max=0.005, trials=5), MODEL), truth)
+    first, later = records[0], records[1:4]
+    assert first.measured_peak_m > 0.005  # planned on the model it has: it under-predicts
+    assert first.duration_s == pytest.approx(1.272)
+    assert any(0.00475 <= r.measured_peak_m <= 0.005 for r in later)
+    assert all(r.measured_peak_m <= 0.00525 for r in later)
+    final = records[-1]
+    assert final.in_band and final.action == "converged"
+    bound = shortest_true_duration(truth)
+    assert abs(final.duration_s - bound) <= 0.03 * bound
+
+
+def test_on_a_flask_that_sloshes_less_the_first_trial_may_already_be_in_the_band() -> None:
+    records = _run(LearningLoop(LearnSpec(target="time"), MODEL), LiquidTruth(MODEL))
+    assert records[-1].in_band and records[-1].measured_peak_m <= 0.005
+    assert len(records) <= 4
+
+
+def test_the_slosh_loop_fits_the_error_and_cuts_the_measured_peak() -> None:
+    truth = LiquidTruth(MODEL, SLOSHIER)
+    spec = LearnSpec(target="slosh", duration=1.5, trials=4)
+    records = _run(LearningLoop(spec, MODEL), truth)
+    assert records[0].measured_peak_m > 0.007
+    assert min(r.measured_peak_m for r in records[1:]) < 0.75 * records[0].measured_peak_m
+    assert all(r.duration_s == pytest.approx(1.5) for r in records)
+    assert "fitted model" in records[0].action
+
+
+def test_the_fit_recovers_a_linear_twins_departures_from_the_model() -> None:
+    config = LiquidTruthConfig(gain_scale=1.2, frequency_scale=0.95, damping_scale=0.55,
+                               delay_s=0.03, hardening=0.0, crest_asymmetry=0.0)
+    truth = LiquidTruth(MODEL, config)
+    loop = LearningLoop(LearnSpec(target="slosh", duration=1.5), MODEL)
+    recipe = loop.first_plan()
+    padded = np.concatenate([np.asarray(recipe.a), np.zeros(250)])
+    fitted = identify(MODEL, [(padded, truth.simulate(padded, DT))], DT)
+    assert fitted.gain_scale == pytest.approx(1.2, rel=0.01)
+    assert fitted.frequency_scale == pytest.approx(0.95, rel=0.01)
+    assert fitted.damping_scale == pytest.approx(0.55, rel=0.1)
+
+
+def test_bad_learning_input_is_refused() -> None:
+    with pytest.raises(ValidationError, match="duration is required"):
+        LearnSpec(target="slosh")
+    with pytest.raises(ValidationError, match="trials"):
+        LearnSpec(trials=0)
+    loop = LearningLoop(LearnSpec(), MODEL)
+    with pytest.raises(RuntimeError, match="first_plan"):
+        loop.observe(np.zeros(10))
+    recipe = loop.first_plan()
+    with pytest.raises(ValueError, match="samples"):
+        loop.observe(np.zeros(recipe.n_samples))
+    with pytest.raises(ValueError, match="no finite sample"):
+        loop.observe(np.full(recipe.n_samples + 250, np.nan))
+
+
+def _within_limits(recipe: Recipe, limits: Limits) -> None:
+    """An independent check of every motion limit (not the recipe's own validator)."""
+    s, v, a = (np.asarray(x) for x in recipe.arrays)
+    slack = 1e-9
+    assert np.max(np.abs(a)) <= limits.a_max + slack
+    assert np.max(np.abs(np.diff(a))) / limits.dt <= limits.j_max + 1e-6
+    assert np.max(np.abs(v)) <= limits.v_max + slack
+    assert np.max(np.abs(s)) <= limits.workspace_length + slack
+    assert a[0] == a[-1] == 0.0 and v[0] == v[-1] == 0.0
+
+
+measurements = st.tuples(
+    st.floats(min_value=-20.0, max_value=20.0),          # a gain on the model's prediction
+    st.floats(min_value=0.0, max_value=0.05),            # noise (m)
+    st.floats(min_value=0.0, max_value=0.5),             # fraction of frames lost
+    st.integers(min_value=0, max_value=2**31 - 1),       # noise seed
+)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(target=st.sampled_from(["time", "slosh"]), trials=st.lists(measurements, min_size=1,
+                                                                    max_size=2))
+def test_the_loop_never_plans_outside_the_limits(target: str, trials: list) -> None:
+    """However large, noisy, inverted or gappy the measured η, every recipe the loop hands out
+    keeps every motion limit."""
+    limits = Limits()
+    spec = LearnSpec(target=target, duration=1.5 if target == "slosh" else None, trials=5)
+    loop = LearningLoop(spec, MODEL, limits)
+    recipe = loop.first_plan()
+    _within_limits(recipe, limits)
+    for gain, noise, lost, seed in trials:
+        rng = np.random.default_rng(seed)
+        a = np.concatenate([np.asarray(recipe.a), np.zeros(250)])
+        eta = gain * MODEL.simulate(a, DT) + rng.normal(0.0, noise, a.size)
+        eta[rng.random(a.size) < lost] = np.nan
+        eta[0] = 0.0  # at least one finite sample
+        step = loop.observe(eta)
+        if step.done:
+            break
+        recipe = step.next_recipe
+        _within_limits(recipe, limits)
