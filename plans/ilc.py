@@ -38,8 +38,8 @@ from scipy.optimize import least_squares
 from plans.models import MSDModel
 from plans.models.kernel import Scalings, simulate_scaled
 from plans.models.scaled import ScaledMSDModel
+from plans.ocp import plan
 from plans.ocp.errors import PlanningError
-from plans.ocp.plan import plan
 from plans.ocp.problem import OCPProblem
 from plans.recipe import Limits, Recipe
 
