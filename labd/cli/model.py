@@ -45,7 +45,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     train.add_argument("--hidden", type=int, default=32, help="hidden units per layer")
     train.add_argument("--layers", type=int, default=1)
     train.add_argument("--dropout", type=float, default=0.0)
-    train.add_argument("--lr", type=float, default=3e-3, help="Adam learning rate")
+    train.add_argument("--lr", type=float, default=1e-2, help="Adam learning rate")
     train.add_argument("--batch-size", type=int, default=32)
     train.add_argument("--scaling-weight", type=float, default=1e-2,
                        help="pull of the tuning scalings towards nominal")

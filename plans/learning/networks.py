@@ -41,7 +41,7 @@ class Hyperparameters(BaseModel):
     hidden: int = Field(default=32, ge=2, le=512)
     layers: int = Field(default=1, ge=1, le=4)
     dropout: float = Field(default=0.0, ge=0.0, lt=1.0)
-    learning_rate: float = Field(default=3e-3, gt=0.0, le=1.0)
+    learning_rate: float = Field(default=1e-2, gt=0.0, le=1.0)
     batch_size: int = Field(default=32, ge=1, le=4096)
     decimation: int = Field(default=5, ge=1, le=50, description="controller samples per step")
     scaling_weight: float = Field(default=1e-2, ge=0.0,
