@@ -149,8 +149,8 @@ class LearnedModel:
         """Per-trajectory scalings of the MSD model (tuning and residual), else None."""
         if self.card.architecture == "blackbox":
             return None
-        raw = self.network(as_signal(acc).reshape(-1, np.shape(acc)[-1]))["scalings"]
-        return Scalings(*(raw[:, i] for i in range(len(SCALING_NAMES))))
+        signal = as_signal(acc)
+        return _scalings(self.network(signal.reshape(-1, signal.shape[-1]))["scalings"])
 
     def simulate(self, acc: ArrayLike, dt: float) -> NDArray[np.float64]:
         """Wave height η (m) for accelerations `acc` (m/s², last axis time) every `dt` s."""
@@ -163,12 +163,15 @@ class LearnedModel:
         if self.card.architecture == "blackbox":
             eta = upsample(outputs["eta"], factor, n, np)
         else:
-            raw = outputs["scalings"]
-            scalings = Scalings(*(raw[:, i] for i in range(len(SCALING_NAMES))))
-            eta = simulate_scaled(self.analytic, batch, scalings, dt, np)
+            eta = simulate_scaled(self.analytic, batch, _scalings(outputs["scalings"]), dt, np)
             if self.card.architecture == "residual":
                 eta = eta + upsample(outputs["delta_eta"], factor, n, np)
         return eta.reshape(shape)
+
+
+def _scalings(raw: NDArray[np.float64]) -> Scalings:
+    """The network's (B, 5) output as named scalings."""
+    return Scalings(*(raw[:, i] for i in range(len(SCALING_NAMES))))
 
 
 def card_json(card: ModelCard) -> str:
