@@ -140,6 +140,10 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
 
     n_train = train_split.acc.shape[0]
     stopped_early = bad_epochs >= settings.patience
+    if settings.progress:
+        tqdm.write(f"{n_train} training, {validation.acc.shape[0]} validation trajectories; "
+                   f"validation RMSE of the analytic model "
+                   f"{_analytic_rmse(data, validation) * 1e3:.4f} mm")
     for epoch in range(start_epoch, settings.max_epochs):
         if stopped_early:
             break
@@ -187,6 +191,13 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
     return TrainResult(net=net, best_epoch=int(best["epoch"]),
                        best_validation_rmse_m=float(best["rmse"]), history=history,
                        stopped_early=stopped_early)
+
+
+def _analytic_rmse(data: Dataset, split: _Split) -> float:
+    """RMSE (m) of the dataset's analytic prediction over the split's valid samples: the figure
+    the validation RMSE of each epoch is to beat."""
+    model = torch.as_tensor(data.eta_model[split.indices], device=split.eta.device)
+    return math.sqrt(float(_masked_mse(model, split.eta, split.mask)))
 
 
 def _state_copy(net: SloshNet) -> dict[str, torch.Tensor]:
