@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import subprocess
 import sys
@@ -64,6 +66,10 @@ def test_each_trial_records_the_learned_prediction(model_file: Path, tmp_path: P
     assert main(["results", "--state-dir", str(state_dir), "--format", "json"]) == 0
     summary = json.loads(capsys.readouterr().out)["summaries"][0]
     assert set(summary["models"]) == {"analytic", "twin-residual"}
+    assert main(["results", "--state-dir", str(state_dir), "--format", "csv"]) == 0
+    row = next(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert float(row["twin-residual_rmse_m"]) == pytest.approx(figures["rmse"])
+    assert float(row["rmse_m"]) == pytest.approx(result["metrics"]["rmse"])
 
 
 def test_a_model_for_another_tank_stops_the_start(model_file: Path, tmp_path: Path) -> None:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from labd.config import load_settings
 from labd.journal import DB_NAME, Journal
-from labd.journal.results import CampaignSummary, TrialLine, summaries, trial_lines
-from plans.validation import SEED_TABLE1, UNITS
+from labd.journal.results import ANALYTIC, CampaignSummary, TrialLine, summaries, trial_lines
+from plans.validation import METRICS, SEED_TABLE1, UNITS
 
 _RELATIVE = re.compile(r"^(\d+(?:\.\d+)?)([smhd])$")
 _SECONDS = {"s": 1, "m": 60, "h": 3600, "d": 86400}
@@ -77,11 +77,18 @@ CSV_FIELDS = [name for name in TrialLine.model_fields if name != "models"]
 
 
 def write_csv(lines: Sequence[TrialLine], out: object) -> None:
-    """One CSV row per trial run, SI units as the field names say."""
-    writer = csv.DictWriter(out, fieldnames=CSV_FIELDS)  # type: ignore[arg-type]
+    """One CSV row per trial run, SI units as the field names say; a learned model's figures in
+    columns of its own (`<model>_rmse_m`, …), empty where it did not predict the trial."""
+    learned = sorted({name for line in lines for name in line.models} - {ANALYTIC})
+    columns = {(name, key): f"{name}_{key}_{'pct' if key == 'p2p_ratio' else 'm'}"
+               for name in learned for key in METRICS}
+    writer = csv.DictWriter(out, fieldnames=[*CSV_FIELDS, *columns.values()])  # type: ignore[arg-type]
     writer.writeheader()
     for line in lines:
-        writer.writerow(line.model_dump(include=set(CSV_FIELDS)))
+        row = line.model_dump(include=set(CSV_FIELDS))
+        for (name, key), column in columns.items():
+            row[column] = line.models.get(name, {}).get(key)
+        writer.writerow(row)
 
 
 def _mm(value: float | None) -> str:
