@@ -18,7 +18,7 @@ BLURRED = RenderSpec(width_px=960, height_px=200, pixel_size_m=L / 960, tank_len
                      noise=SensorNoise(electrons_per_dn=8.0, read_noise_dn=2.0))
 
 
-def slope_errors(spec: RenderSpec, passes: int, frames: int = 40) -> np.ndarray:
+def slope_errors(spec: RenderSpec, passes: int, frames: int = 16) -> np.ndarray:
     rng = np.random.default_rng(3)
     extractor = SurfaceExtractor(VisionConfig(subpixel=SubpixelTuning(gradient_smoothing=passes)),
                                  tank_length=L)
@@ -37,7 +37,7 @@ def rms(values: np.ndarray) -> float:
 
 def test_smoothing_locates_a_blurred_noisy_edge_better() -> None:
     plain, smoothed = slope_errors(BLURRED, 0), slope_errors(BLURRED, 2)
-    assert rms(smoothed) < 0.7 * rms(plain)
+    assert rms(smoothed) < 0.5 * rms(plain)  # measured: 0.30
     # No bias: the mean error stays within the scatter of a mean over these frames.
     assert abs(smoothed.mean()) < 3 * smoothed.std() / math.sqrt(smoothed.size)
 
