@@ -33,10 +33,9 @@ from mcap.writer import CompressionType, Writer
 
 from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.krnx import KrnxApi, RtcInfo
-from drivers.kawasaki.planning import plan_stream
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.rt_process import ProcessKrnx
-from drivers.kawasaki.streamer import Streamer
+from drivers.kawasaki.streaming import streaming_for
 from drivers.kawasaki.timing import TimingStats
 from plans.recipe import Recipe
 
@@ -146,14 +145,12 @@ def stream_once(krnx: KrnxApi, recipe: Recipe) -> TimingStats:
     krnx.old_comp_clear(0)
     motion = krnx.get_cur_motion_data_ex(0)
     start, axis = Pose.from_krnx(motion.xyzoat), (0.0, 1.0, 0.0)
-    if isinstance(krnx, ProcessKrnx):
-        plan = krnx.plan(recipe, start, axis, motion.ang_ref)
-    else:
-        plan = plan_stream(krnx, recipe, start, axis, motion.ang_ref)
+    streaming = streaming_for(krnx)
+    plan = streaming.plan(recipe, start, axis, motion.ang_ref)
     krnx.execute(0, "rb_rtc1")
     while not krnx.get_rtc_switch(0):
         time.sleep(0.002)
-    result = krnx.stream(plan) if isinstance(krnx, ProcessKrnx) else Streamer(krnx, plan).run()
+    result = streaming.stream(plan)
     krnx.kill(0)
     if result.fault is not None:
         raise SystemExit(f"stream aborted: {result.fault}")

@@ -10,12 +10,17 @@ show error 6003), and the child exits.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
+import tempfile
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -30,25 +35,46 @@ from drivers.kawasaki.rt_process import ProcessKrnx
 from tests.kawasaki_helpers import cycloid
 
 REPO = Path(__file__).resolve().parent.parent
+STARTUP_TIMEOUT = 60.0  # s for a fresh interpreter to start and report, on a loaded machine
 pytestmark = pytest.mark.slow
 
 
 def _spawn(*args: str) -> subprocess.Popen[str]:
+    """`python ARGS` with stdout on a pipe (read by `_json_line`, then drained) and stderr in a
+    temporary file, so that neither can fill up and block the process."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+                            stderr=tempfile.TemporaryFile(), text=True, env=env, cwd=REPO)
+
+
+def _drain(fd: int) -> None:
+    with contextlib.suppress(OSError):
+        while os.read(fd, 65536):
+            pass
 
 
 def _json_line(process: subprocess.Popen[str], what: str) -> dict[str, object]:
-    """The first JSON object line on `process`'s stdout (log lines may come before it)."""
+    """The first JSON object line on `process`'s stdout (log lines may come before it), read
+    from the pipe's descriptor so that a deadline applies: a silent process fails the test."""
     assert process.stdout is not None
-    while line := process.stdout.readline():  # the process prints it, or exits: EOF
-        if line.startswith("{"):
-            return json.loads(line)  # type: ignore[no-any-return]
+    fd, pending = process.stdout.fileno(), b""
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while time.monotonic() < deadline:
+        if not select.select([fd], [], [], deadline - time.monotonic())[0]:
+            break
+        data = os.read(fd, 65536)
+        if not data:  # EOF: the process exited
+            break
+        pending += data
+        *lines, pending = pending.split(b"\n")
+        for line in lines:
+            if line.startswith(b"{"):
+                threading.Thread(target=_drain, args=(fd,), daemon=True).start()
+                return json.loads(line)  # type: ignore[no-any-return]
+    process.kill()
     process.wait(10)
-    assert process.stderr is not None
-    raise AssertionError(f"{what} exited (rc {process.returncode}) before it reported:"
-                         f" {process.stderr.read()[-3000:]}")
+    raise AssertionError(f"{what} did not report within {STARTUP_TIMEOUT} s"
+                         f" (rc {process.returncode})")
 
 
 def _gone(pid: int) -> bool:

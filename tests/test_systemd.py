@@ -123,7 +123,7 @@ def test_the_example_config_is_the_lab_station(capsys: pytest.CaptureFixture[str
     assert "valid" in capsys.readouterr().out
     settings = load_settings(example)
     assert not settings.simulated and settings.robot.driver == "krnx"
-    assert settings.robot.motion.buffer_depth == 1
+    assert settings.robot.motion.buffer_depth == 4
     assert settings.camera.driver == "ids"
     assert (settings.camera.roi.width, settings.camera.roi.height) == (1920, 400)
     assert (settings.camera.exposure_s, settings.camera.frame_rate) == (0.002, 180.0)
