@@ -9,15 +9,20 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from labd.cli import main
 from labd.cli.demo import DEMO_MARKER, prepare_folder
 from labd.config import load_settings
-from plans.campaign import load_campaign
+from labd.recorder.naming import safe_name
+from plans.campaign import Campaign, load_campaign
 from plans.errors import InputFileError
 from plans.recipe import Recipe
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "recipes" / "examples"
+BASE = Recipe.load(EXAMPLES / "cycloidal-1200ms.json")
 
 
 @pytest.fixture(autouse=True)
@@ -152,3 +157,25 @@ def test_demo_empties_its_own_folder_again(tmp_path: Path) -> None:
     empty.mkdir()
     prepare_folder(empty, force=False)  # empty: fine
     assert (empty / DEMO_MARKER).is_file()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(alphabet=st.sampled_from("ab9._-/ \\é\x00"), min_size=1, max_size=90))
+def test_every_name_a_campaign_accepts_names_a_folder(name: str) -> None:
+    # A property of the validator against the recorder's own rule: what queue.add lets through
+    # becomes a folder name, so the trial can never fail (or take the daemon down) naming it.
+    try:
+        Campaign(name=name, recipes=[BASE])
+    except ValidationError:
+        return
+    folder = safe_name(name, "campaign")  # raises if nothing usable is left
+    assert folder not in (".", "..") and "/" not in folder
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(min_size=1, max_size=120).filter(lambda n: not any(ord(c) < 32 or ord(c) == 127
+                                                                   for c in n)))
+def test_every_recipe_name_gives_a_usable_file_name(name: str) -> None:
+    stem = BASE.model_copy(update={"name": name}).file_stem
+    assert safe_name(stem, "recipe name") == stem[:80].rstrip("-.")
+    assert stem not in (".", "..") and "/" not in stem and not stem.startswith("-")
