@@ -9,6 +9,7 @@ a tmpfs, so they need root (or CAP_SYS_ADMIN); without it they are skipped, sayi
 from __future__ import annotations
 
 import errno
+import sqlite3
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
@@ -81,6 +82,8 @@ def test_a_full_disk_pauses_the_run_and_never_stops_the_daemon(
         detail = client.call("queue.get", {"id": item})
         assert detail["item"]["state"] == "queued" and detail["results"] == []
         assert detail["campaign"]["state"] == "paused"
+        released = client.call("history.list", {"item_id": item})["entries"]
+        assert any(e["event"] == "trial.released" for e in released)
 
         # Room again; the disk fills while the trial records: the trial fails, the run pauses.
         filler.unlink()
@@ -108,6 +111,11 @@ def test_a_full_disk_pauses_the_run_and_never_stops_the_daemon(
     finally:
         client.close()
         daemon.stop()
+    with sqlite3.connect(tmp_path / "run" / "state" / "labd.db") as db:
+        assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+        attempts = db.execute("SELECT status FROM results WHERE item_id = ? ORDER BY id",
+                              (item,)).fetchall()
+    assert attempts == [("failed",), ("done",)]  # the released claim left no row
 
     # The next start recovers the kept .part and points the failed result at the copy.
     client = daemon.start()
