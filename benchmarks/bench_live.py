@@ -3,7 +3,8 @@
 The demo campaign through the real daemon in simulation, with the live view off (the baseline)
 and on with a Foxglove-protocol client subscribed to every topic (the worst case: all of the
 250 Hz setpoints, feedback and predictions are serialised and sent, not only η and frames).
-Runs alternate off, on, off, on so a change in the machine's load hits both alike. Per run:
+Runs alternate off, on, off, on so a change in the machine's load hits both alike; a trial a
+stall of the VM faults pauses the run, which is resumed (up to 3 times). Per run:
 the stream's p99 period error (median and worst over the trials), missed cycles, messages the
 recorder dropped, camera frame drops, and what the client received.
 """
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from websockets.exceptions import ConnectionClosed
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -31,6 +33,8 @@ from tests.foxglove_client import FoxgloveClient
 FINAL = {"done", "failed", "aborted", "interrupted"}
 PORT = 18766
 RUNS = ("off", "on", "off", "on")
+SETTLE_S = 3.0
+MAX_RESUMES = 3
 
 
 class Run(NamedTuple):
@@ -57,18 +61,22 @@ def run_campaign(live: bool) -> Run:
     try:
         with Client(env["LABD_API__ENDPOINT"], timeout_s=5.0) as labd:
             wait_for_daemon(labd, process, 90.0)
-            watcher = None
             if live:
-                watcher = threading.Thread(target=_watch, args=(received, stop), daemon=True)
-                watcher.start()
-                time.sleep(1.0)  # let the subscription reach the server
+                threading.Thread(target=_watch, args=(received, stop), daemon=True).start()
+            time.sleep(SETTLE_S)  # both ways alike: the daemon settles, the client subscribes
             ids = labd.add(**submission(REPO_CAMPAIGN))["item_ids"]
             labd.call("queue.start")
             deadline = time.monotonic() + 600
+            resumes = 0
             while time.monotonic() < deadline:
                 states = [labd.call("queue.get", {"id": i})["item"]["state"] for i in ids]
-                if set(states) <= FINAL or labd.call("status")["run"]["state"] == "paused":
+                if set(states) <= FINAL:
                     break
+                if labd.call("status")["run"]["state"] == "paused":
+                    if resumes == MAX_RESUMES:
+                        break
+                    resumes += 1  # a stall of the loaded VM faulted a trial: go on
+                    labd.call("run.resume")
                 time.sleep(0.5)
             details = [labd.call("queue.get", {"id": i}) for i in ids]
     finally:
@@ -90,9 +98,13 @@ def _watch(received: list[int], stop: threading.Event) -> None:
     with FoxgloveClient(f"ws://127.0.0.1:{PORT}") as client:
         client.subscribe(*topics.ALL_TOPICS)
         while not stop.is_set():
-            client.receive_for(0.5)
-            received[0] += len(client.messages)
-            client.messages.clear()
+            try:
+                client.receive_for(0.5)
+            except ConnectionClosed:  # the daemon stopped first
+                return
+            finally:
+                received[0] += len(client.messages)
+                client.messages.clear()
 
 
 def main() -> int:

@@ -3,7 +3,8 @@ journal: real MCAP files (lz4, indexed, with the daemon's schemas and metadata) 
 SQLite journal, filled without a robot so a 50-trial night takes seconds, not an hour.
 
 The "liquid" is the MSD model with a heavier damping (c1 = 1.4) and 0.05 mm of noise; the
-prediction is the default analytic model, and a second model ("gru") plays a learned one. The
+prediction is the default analytic model, and a second model ("gru") plays a learned one (its
+η in `/model/eta`, its figures nested in the result's `metrics`, as the daemon records them). The
 camera frame is a backlit flask: bright above the surface line, dark below, so the line the
 report draws over it can be checked against the image.
 """
@@ -158,6 +159,7 @@ def _record(recording, recipe: Recipe, predicted_model: MSDModel, liquid: MSDMod
     on_grid = np.interp(grid_t, frame_times, measured)
     mask = np.ones_like(on_grid, dtype=bool)
     metrics: dict = {k: float(v[0]) for k, v in masked_metrics(on_grid, prediction, mask).items()}
+    metrics["gru"] = {k: float(v[0]) for k, v in masked_metrics(on_grid, learned, mask).items()}
     return {"status": "failed" if failed else "done",
             "error": "RTC switch dropped: E-stop (simulated)" if failed else None,
             "peak_eta_measured_m": float(np.max(np.abs(measured))),

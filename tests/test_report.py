@@ -98,9 +98,12 @@ def test_links_are_relative_to_the_report(report: Path, night: Recorded) -> None
 def test_table1_in_the_report_is_the_results_modules(report: Path, night: Recorded) -> None:
     with Journal.in_state_dir(night.state_dir, read_only=True) as journal:
         [table] = summaries(trial_lines(journal))
-    rmse = table.models["analytic"]["rmse"]
-    assert f"{rmse['mean']:.2f} ± {rmse['std']:.2f} ({rmse['n']})" in report.read_text()
-    assert rmse["n"] == TRIALS - 2  # the failed and the interrupted trial have no metrics
+    assert list(table.models) == ["analytic", "gru"]
+    for model in table.models.values():
+        rmse = model["rmse"]
+        assert f"{rmse['mean']:.2f} ± {rmse['std']:.2f} ({rmse['n']})" in report.read_text()
+        assert rmse["n"] == TRIALS - 2  # the failed and the interrupted trial have no metrics
+    assert "<th>gru (labd, n)</th>" in report.read_text()
 
 
 def test_peak_frame_is_the_frame_of_the_largest_eta_and_the_line_fits_it(night: Recorded) -> None:
