@@ -3,11 +3,12 @@
 The campaign is recorded by labd's own recorder and journal (tests/report_campaign.py) with the
 simulation's 640 × 400 camera frames at 180 fps, one file deleted and one crashed-and-recovered.
 The baseline, measured in the same run, is reading every message of the 50 files with the
-official mcap reader (the I/O and decompression floor the report cannot go below).
+official mcap reader in one process (the I/O and decompression a report has to do).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 import time
@@ -19,11 +20,13 @@ from mcap.reader import make_reader
 
 from labd.journal import Journal
 from labd.report.campaign import from_journal
+from labd.report.workers import ReportWorkers
 from labd.report.writer import write_report
 from tests.report_campaign import write_campaign
 
 TRIALS = 50
 FRAME = (400, 640)
+WORKERS = min(os.cpu_count() or 1, 4)  # what `labd report` uses by default
 
 
 def read_everything(paths: list[Path]) -> int:
@@ -49,17 +52,19 @@ def main() -> int:
     baseline_s = time.perf_counter() - started
 
     started = time.perf_counter()
-    with Journal.in_state_dir(night.state_dir, read_only=True) as journal:
-        campaigns = from_journal(journal)
-    loaded_s = time.perf_counter() - started
-    out = write_report(campaigns, root / "report.html")
+    with ReportWorkers(WORKERS) as workers:
+        with Journal.in_state_dir(night.state_dir, read_only=True) as journal:
+            campaigns = from_journal(journal, read_files=workers.read_files)
+        loaded_s = time.perf_counter() - started
+        out = write_report(campaigns, root / "report.html", workers=workers)
     report_s = time.perf_counter() - started
 
     print(f"campaign: {TRIALS} trials, {len(files)} files, {size / 2**20:.0f} MiB, "
           f"{messages} messages (recorded in {recorded_s:.1f} s)")
     print(f"baseline, reading every message: {baseline_s:.2f} s")
-    print(f"labd report: {report_s:.2f} s (reading the files {loaded_s:.2f} s, drawing and "
-          f"writing {report_s - loaded_s:.2f} s); {out.stat().st_size / 2**20:.1f} MiB of HTML")
+    print(f"labd report, {WORKERS} worker processes: {report_s:.2f} s (reading the files "
+          f"{loaded_s:.2f} s, drawing and writing {report_s - loaded_s:.2f} s); "
+          f"{out.stat().st_size / 2**20:.1f} MiB of HTML")
     print(f"report / baseline: {report_s / baseline_s:.2f}; "
           f"target < 60 s: {'met' if report_s < 60 else 'NOT met'}")
     return 0

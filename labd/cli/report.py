@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt_
+import os
 from pathlib import Path
 
 from labd.cli.results import parse_since
 from labd.config import load_settings
 from labd.journal import DB_NAME, Journal
-from labd.report.campaign import from_files, from_journal
-from labd.report.writer import write_report
+from labd.report.campaign import CampaignReport, ReadFiles, from_files, from_journal
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -28,6 +28,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--since", help="campaign trials started since: an ISO date or time, "
                                         "or an age such as 12h")
     parser.add_argument("--title", default="labd campaign report")
+    parser.add_argument("--workers", type=int, default=min(os.cpu_count() or 1, 4),
+                        help="processes reading the files and drawing (default: the CPUs, "
+                             "at most 4)")
     parser.add_argument("--state-dir", type=Path,
                         help="where labd.db is (default: the configured paths.state_dir)")
     parser.set_defaults(handler=report_command)
@@ -38,6 +41,21 @@ def is_mcap(source: str) -> bool:
 
 
 def report_command(args: argparse.Namespace) -> int:
+    # matplotlib loads with these, not when `labd` starts
+    from labd.report.workers import ReportWorkers
+    from labd.report.writer import write_report
+
+    if args.workers < 1:
+        raise ValueError(f"--workers must be ≥ 1, got {args.workers}")
+    with ReportWorkers(args.workers) as workers:
+        campaigns = _campaigns(args, workers.read_files)
+        path = write_report(campaigns, args.output, title=args.title, workers=workers)
+    trials = sum(len(c.trials) for c in campaigns)
+    print(f"labd report: {path} ({trials} trial runs, {len(campaigns)} campaign(s))")
+    return 0
+
+
+def _campaigns(args: argparse.Namespace, read_files: ReadFiles) -> list[CampaignReport]:
     files = [s for s in args.sources if is_mcap(s)]
     if files:
         if len(files) != len(args.sources):
@@ -48,20 +66,16 @@ def report_command(args: argparse.Namespace) -> int:
         for name in files:
             if not Path(name).is_file():
                 raise FileNotFoundError(2, "No such file", name)
-        campaigns = from_files(files)
-    else:
-        state_dir = args.state_dir or load_settings(args.config).paths.state_dir
-        db = Path(state_dir) / DB_NAME
-        if not db.is_file():
-            raise FileNotFoundError(f"no journal at {db} (set --state-dir or paths.state_dir)")
-        since = (None if args.since is None
-                 else parse_since(args.since, dt_.datetime.now().timestamp()))
-        keys = [int(s) if s.isdigit() else s for s in args.sources]
-        with Journal(db, read_only=True) as journal:
-            campaigns = from_journal(journal, keys, since=since)
-        if not campaigns and args.sources:
-            raise ValueError(f"no trials recorded for {', '.join(args.sources)}")
-    path = write_report(campaigns, args.output, title=args.title)
-    trials = sum(len(c.trials) for c in campaigns)
-    print(f"labd report: {path} ({trials} trial runs, {len(campaigns)} campaign(s))")
-    return 0
+        return from_files(files, read_files=read_files)
+    state_dir = args.state_dir or load_settings(args.config).paths.state_dir
+    db = Path(state_dir) / DB_NAME
+    if not db.is_file():
+        raise FileNotFoundError(f"no journal at {db} (set --state-dir or paths.state_dir)")
+    since = (None if args.since is None
+             else parse_since(args.since, dt_.datetime.now().timestamp()))
+    keys = [int(s) if s.isdigit() else s for s in args.sources]
+    with Journal(db, read_only=True) as journal:
+        campaigns = from_journal(journal, keys, since=since, read_files=read_files)
+    if not campaigns and args.sources:
+        raise ValueError(f"no trials recorded for {', '.join(args.sources)}")
+    return campaigns

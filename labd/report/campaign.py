@@ -8,7 +8,7 @@ journal): each file's `labd.trial` metadata record then stands in for its result
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,22 +70,34 @@ def variant_of(meta: dict[str, Any] | None, kind: str) -> str:
     return kind_from_meta(meta)
 
 
+ReadFiles = Callable[[Sequence[str | None]], list[TrialFile]]
+
+
+def _read_here(paths: Sequence[str | None]) -> list[TrialFile]:
+    return [read_trial_file(path) for path in paths]
+
+
 def from_journal(journal: Journal, campaigns: Sequence[str | int] = (), *,
-                 since: float | None = None) -> list[CampaignReport]:
-    """The campaigns named (names or ids; none: every campaign), their trials and incidents."""
+                 since: float | None = None,
+                 read_files: ReadFiles = _read_here) -> list[CampaignReport]:
+    """The campaigns named (names or ids; none: every campaign), their trials and incidents.
+    `read_files` reads the trials' files (`ReportWorkers.read_files` spreads it over
+    processes)."""
     lines = trial_lines(journal, campaigns=campaigns, since=since)
     tables = {table.campaign_id: table for table in summaries(lines)}
+    files = iter(read_files([line.file for line in lines]))
     reports = []
     for campaign_id, group in _by_campaign(lines).items():
-        trials = [Trial(line, read_trial_file(line.file)) for line in group]
+        trials = [Trial(line, next(files)) for line in group]
         reports.append(CampaignReport(group[0].campaign, trials, tables.get(campaign_id),
                                       _incidents(journal, campaign_id)))
     return reports
 
 
-def from_files(paths: Iterable[str | Path]) -> list[CampaignReport]:
+def from_files(paths: Iterable[str | Path], *,
+               read_files: ReadFiles = _read_here) -> list[CampaignReport]:
     """A report of MCAP files without their journal: one campaign per campaign name found."""
-    files = [read_trial_file(path) for path in paths]
+    files = read_files([str(path) for path in paths])
     names: dict[str, int] = {}
     lines = []
     for index, trial_file in enumerate(files):

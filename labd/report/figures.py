@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from labd.report.trial_file import PeakFrame, Series, TrialFile
 
@@ -27,7 +28,9 @@ def png(figure: Figure) -> bytes:
     """The figure as PNG bytes (white background, tight layout)."""
     FigureCanvasAgg(figure)
     buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=DPI, facecolor="white")
+    # zlib level 1: a third of the encoding time of the default 6, for files ~20 % larger
+    figure.savefig(buffer, format="png", dpi=DPI, facecolor="white",
+                   pil_kwargs={"compress_level": 1})
     return buffer.getvalue()
 
 
@@ -38,6 +41,12 @@ def _figure(width_in: float, height_in: float, **margins: float) -> Figure:
     figure.subplots_adjust(**{"left": 0.09, "right": 0.98, "top": 0.95, "bottom": 0.16,
                               **margins})
     return figure
+
+
+def _few_ticks(axes, y_bins: int = 4) -> None:  # type: ignore[no-untyped-def]
+    """Fewer tick labels: drawing text is most of what a figure costs."""
+    axes.xaxis.set_major_locator(MaxNLocator(nbins=8))
+    axes.yaxis.set_major_locator(MaxNLocator(nbins=y_bins))
 
 
 def _no_data(axes, text: str) -> None:  # type: ignore[no-untyped-def]
@@ -74,11 +83,13 @@ class TrialPlotter:
         self._eta_axes.set_xlabel("time from the first setpoint (s)")
         self._eta_axes.set_ylabel("η at the wall (mm)")
         self._eta_axes.grid(alpha=0.3)
+        _few_ticks(self._eta_axes, y_bins=5)
         self._motion = _figure(7.5, 3.6, bottom=0.12, hspace=0.12)
         self._motion_rows = self._motion.subplots(3, 1, sharex=True)
         for axes, (_, label, _) in zip(self._motion_rows, _MOTION_ROWS, strict=True):
             axes.set_ylabel(label, fontsize=8)
             axes.grid(alpha=0.3)
+            _few_ticks(axes, y_bins=3)
         self._motion_rows[-1].set_xlabel("time from the first setpoint (s)")
         self._cameras: dict[tuple[int, int], tuple[Figure, object]] = {}
 

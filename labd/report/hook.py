@@ -48,6 +48,7 @@ class CampaignReports:
         process = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "labd", "report", "--state-dir", str(self.state_dir),
             str(campaign_id), "-o", str(out), "--title", f"labd campaign {campaign}",
+            "--workers", "1",  # one core: the next campaign may already be streaming
             stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
         with contextlib.suppress(OSError):  # it may already have finished
             os.setpriority(os.PRIO_PROCESS, process.pid, NICENESS)

@@ -84,8 +84,13 @@ class Page:
         self.campaigns = campaigns
         self.report_dir = report_dir
         self.title = title
-        plotter = figures.TrialPlotter()
-        self._render = render or (lambda trial: trial_figures(trial, plotter))
+        self._render = render or self._draw_here
+        self._plotter: figures.TrialPlotter | None = None
+
+    def _draw_here(self, trial: Trial) -> dict[str, bytes]:
+        if self._plotter is None:
+            self._plotter = figures.TrialPlotter()
+        return trial_figures(trial, self._plotter)
 
     def html(self) -> str:
         trials = sum(len(c.trials) for c in self.campaigns)
