@@ -81,11 +81,12 @@ def modal_parameters(model: MSDModel, scalings: Scalings, xp: Any) -> tuple[Arra
 def kernel(model: MSDModel, scalings: Scalings, n_samples: int, dt: float, xp: Any) -> Array:
     """η (m) per unit acceleration sample (m/s²) at lags 0 … n_samples−1, shape (B, n_samples)."""
     omega, zeta, gain = (p[:, :, None] for p in modal_parameters(model, scalings, xp))
-    lags = (_constant(np.arange(n_samples) * dt, scalings.delay, xp)[None, None, :]
+    # The hat's three ramps are the same response one sample apart: evaluate it once on lags
+    # −dt … T·dt (minus the delay) and take the second difference by slicing.
+    lags = (_constant(np.arange(-1, n_samples + 1) * dt, scalings.delay, xp)[None, None, :]
             - scalings.delay[:, None, None])
-    second_difference = (ramp_response(lags + dt, omega, zeta, xp)
-                         - 2.0 * ramp_response(lags, omega, zeta, xp)
-                         + ramp_response(lags - dt, omega, zeta, xp)) / dt
+    ramp = ramp_response(lags, omega, zeta, xp)
+    second_difference = (ramp[..., 2:] - 2.0 * ramp[..., 1:-1] + ramp[..., :-2]) / dt
     # The modes are driven by −a.
     return -(gain * second_difference).sum(axis=1)
 
