@@ -16,7 +16,13 @@ depth it reports:
 
 The baseline is depth 1 (the seed's single-sample buffer), measured in the same run.
 
+With `--stall-ms S`, the stream runs in a thread of this process instead, and the streamer is
+held for S ms every `--stall-every` s (from its feedback callback): a host stall of known size on
+the sending side, the only side that stalls on a real F60. That measures the jitter a depth
+absorbs, apart from the stalls the VM adds on its own.
+
     python benchmarks/bench_rtc_depth.py [--seconds 60] [--depths 1,2,4,8]
+                                         [--stall-ms 10 --stall-every 1.0]
 """
 
 from __future__ import annotations
@@ -31,10 +37,11 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from drivers.kawasaki.emulator_client import EmulatorKrnx
-from drivers.kawasaki.krnx import RtcInfo
+from drivers.kawasaki.krnx import KrnxApi, RtcInfo
 from drivers.kawasaki.pose import Pose
 from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.kawasaki.streamer import Feedback, StreamStatus
+from drivers.kawasaki.streaming import streaming_for
 from plans.recipe import Recipe
 
 DT = 0.004
@@ -100,24 +107,30 @@ class DepthRun:
     max_length: int
 
 
-def run_depth(krnx: ProcessKrnx, pipe: Connection, recipe: Recipe, depth: int) -> DepthRun:
+def run_depth(krnx: KrnxApi, pipe: Connection, recipe: Recipe, depth: int,
+              stall_ms: float = 0.0, stall_every: float = 1.0) -> DepthRun:
     pipe.send("reset")
     pipe.recv()
     krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=depth, interpolation=1))
     krnx.set_rtc_comp_mask(0, 0b111111)
     krnx.old_comp_clear(0)
     motion = krnx.get_cur_motion_data_ex(0)
-    plan = krnx.plan(recipe, Pose.from_krnx(motion.xyzoat), (0.0, 1.0, 0.0), motion.ang_ref)
+    streaming = streaming_for(krnx)
+    plan = streaming.plan(recipe, Pose.from_krnx(motion.xyzoat), (0.0, 1.0, 0.0), motion.ang_ref)
     krnx.execute(0, "rb_rtc1")
     while not krnx.get_rtc_switch(0):
         time.sleep(0.002)
     sends: list[int] = []
 
+    stall_cycles = max(1, round(stall_every / DT))
+
     def on_feedback(feedback: Feedback) -> None:
         if feedback.index is not None:
             sends.append(feedback.index)
+            if stall_ms and feedback.index % stall_cycles == stall_cycles - 1:
+                time.sleep(stall_ms / 1e3)  # in the streamer's thread: the sender stalls
 
-    result = krnx.stream(plan, on_feedback=on_feedback, depth=depth)
+    result = streaming.stream(plan, on_feedback=on_feedback, depth=depth)
     pipe.send("report")
     applied, underruns, error = pipe.recv()
     krnx.kill(0)
@@ -154,21 +167,32 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="recipe length per depth (s)")
     parser.add_argument("--depths", default="1,2,4,8", help="comma-separated FIFO depths")
+    parser.add_argument("--stall-ms", type=float, default=0.0,
+                        help="hold the streamer this long (ms), in thread mode; 0: no stalls")
+    parser.add_argument("--stall-every", type=float, default=1.0,
+                        help="seconds of stream between injected stalls")
     args = parser.parse_args()
     depths = [int(d) for d in args.depths.split(",")]
     context = mp.get_context("spawn")
     parent, child = context.Pipe()
     emulator = context.Process(target=serve_emulator, args=(child,), daemon=True)
     emulator.start()
-    krnx: ProcessKrnx | None = None
+    krnx: KrnxApi | None = None
     try:
         host, port = parent.recv()
-        krnx = ProcessKrnx(functools.partial(EmulatorKrnx, host, port))
+        if args.stall_ms:
+            krnx = EmulatorKrnx(host, port)
+            where = (f"thread, the streamer held {args.stall_ms:g} ms every"
+                     f" {args.stall_every:g} s")
+        else:
+            krnx = ProcessKrnx(functools.partial(EmulatorKrnx, host, port))
+            where = "RT process"
         krnx.open()
         recipe = back_and_forth(args.seconds)
-        print(f"{recipe.n_samples} samples ({recipe.duration:.0f} s) per depth, RT process,"
+        print(f"{recipe.n_samples} samples ({recipe.duration:.0f} s) per depth, {where},"
               " emulator in its own process", flush=True)
-        runs = [run_depth(krnx, parent, recipe, depth) for depth in depths]
+        runs = [run_depth(krnx, parent, recipe, depth, args.stall_ms, args.stall_every)
+                for depth in depths]
         report(runs)
     finally:
         if krnx is not None:

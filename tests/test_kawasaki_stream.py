@@ -387,3 +387,19 @@ def test_a_path_out_of_reach_names_its_first_unreachable_sample(krnx: EmulatorKr
     with pytest.raises(KinematicsError, match=r"sample \d+ \(s = .* has no IK solution") as plan:
         plan_stream(krnx, recipe, start, AXIS, motion.ang_ref)
     assert str(plan.value).startswith(f"sample {first_failure.value.index} ")
+
+
+def test_the_fifo_length_nudges_the_timing_only_once_it_is_known(krnx: EmulatorKrnx) -> None:
+    """As the ROS driver: 0 is "not reported" until a length above 0 has been read; then 0 is
+    a FIFO running low, and the next deadline comes earlier so that it refills."""
+    base = start_rtc(krnx)
+    plan = joint_plan(base, np.zeros((3, 6)))
+    streamer = Streamer(krnx, plan, depth=2)
+    eighth = streamer.period_ns // 8
+    assert [streamer.nudge_ns(n) for n in (0, 1, 2, 3)] == [0, 0, 0, 0]  # unknown: no nudge
+    streamer._length_known = True  # what the loop sets at the first reading above 0
+    assert [streamer.nudge_ns(n) for n in (0, 1, 2, 3, 9)] == \
+        [-eighth, 0, 0, eighth, eighth]
+    deep = Streamer(krnx, plan, depth=4)
+    deep._length_known = True
+    assert [deep.nudge_ns(n) for n in (1, 2, 3, 4, 5)] == [-eighth, -eighth, 0, 0, eighth]

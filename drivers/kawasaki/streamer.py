@@ -14,9 +14,10 @@ the camera can delay it. Each cycle:
     what the controller reported.
 
 `krnx_GetRtcBufferLength` is not a count: libkrnx copies it from the last cyclic packet, and a
-controller that does not report it returns 0. So 0 means "unknown", and a known length only
-nudges the next deadline by a fraction of a cycle (later when the FIFO holds more than the
-configured depth, earlier when it runs low), which absorbs the drift between the two clocks. A
+controller that does not report it returns 0. So, as in Kawasaki's ROS driver, the length is
+"unknown" until it has once read above 0; after that a length only nudges the next deadline by a
+fraction of a cycle (later when the FIFO holds more than the configured depth, earlier when it
+runs low), which absorbs the drift between the two clocks and refills the FIFO after a stall. A
 late cycle skips the slots it missed (counted as misses) and never makes up for them by bursting.
 
 Sequence numbers are 16-bit and wrap (65535 → 0). After the last sample the streamer waits for the
@@ -158,6 +159,7 @@ class Streamer:
         self._thread: threading.Thread | None = None
         self._result: StreamResult | None = None
         self._record = _Record()
+        self._length_known = False  # the controller has reported a FIFO length above 0
 
     # --- control -----------------------------------------------------------------------
 
@@ -248,6 +250,7 @@ class Streamer:
                 raise StreamStoppedError(f"stream stopped on request after {next_index} samples")
             length, motion = self._poll_controller(next_index)
             r.max_length = max(r.max_length, length)
+            self._length_known = self._length_known or length > 0
             sent_now: int | None = None
             if next_index < n_samples:
                 self._send(next_index)
@@ -262,19 +265,19 @@ class Streamer:
                                                   f" FIFO for {idle_cycles} cycles after the last"
                                                   " one was sent (stalled?)")
             self._feedback(start, next_index, length, motion, sent_now)
-            deadline += self.period_ns + self._nudge(length)
+            deadline += self.period_ns + self.nudge_ns(length)
             behind = time.monotonic_ns() - deadline
             if behind > self.period_ns:  # whole slots passed: skip them, do not burst
                 skipped = behind // self.period_ns
                 r.missed += skipped
                 deadline += skipped * self.period_ns
 
-    def _nudge(self, length: int) -> int:
-        """ns to move the next deadline by: later when the FIFO is fuller than the depth, earlier
-        when it runs low; nothing when the length is unknown (0) or on target. The length is read
-        after the controller's tick and before this cycle's sample lands, so on target it reads
-        depth − 1 or depth."""
-        if length == 0:
+    def nudge_ns(self, length: int) -> int:
+        """ns to move the next deadline by, for a FIFO length just read: later when the FIFO is
+        fuller than the depth, earlier when it runs low; nothing while the length is unknown (no
+        reading above 0 yet) or on target. The length is read after the controller's tick and
+        before this cycle's sample lands, so on target it reads depth − 1 or depth."""
+        if not self._length_known:
             return 0
         if length > self.depth:
             return self.period_ns // NUDGE_FRACTION
