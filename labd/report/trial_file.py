@@ -115,9 +115,13 @@ def _read(path: Path) -> TrialFile:
         records = {record.name: metadata.decode(record.metadata)
                    for record in reader.iter_metadata()}
         columns: dict[str, list[tuple[int, dict[str, Any]]]] = {t: [] for t in _JSON_TOPICS}
+        # In file order (the writer's), sorted per topic below: merging the chunks by log time
+        # costs the reader more than decompressing them.
         for _schema, channel, message in reader.iter_messages(topics=_JSON_TOPICS,
-                                                              log_time_order=True):
+                                                              log_time_order=False):
             columns[channel.topic].append((message.log_time, json.loads(message.data)))
+        for rows in columns.values():
+            rows.sort(key=lambda row: row[0])
         recovered = metadata.RECOVERY in records or path.name.endswith(RECOVERED_SUFFIX)
         trial = TrialFile(path, FileState.RECOVERED if recovered else FileState.RECORDED,
                           trial_row=records.get(metadata.TRIAL, {}),
