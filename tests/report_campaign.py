@@ -34,6 +34,19 @@ RECIPES = ("trapezoid-1200ms.json", "trapezoid-1200ms-zv.json", "trapezoid-1200m
 FPS = 180.0
 PIXEL_M = 1e-4
 BRIGHT, DARK = 210, 35
+LEARNED_META = {  # what plans.ocp.learned adds to a recipe's meta (three iterations, one refused)
+    "learned_model": {"name": "gru", "architecture": "gru", "source": "gru.onnx"},
+    "learned_method": "sequential convex programming with a trust region",
+    "learned_converged": True,
+    "learned_iterations": [
+        {"stage": "slosh", "index": 0, "duration_s": 1.3, "learned_peak_m": 0.0062,
+         "accepted": True, "detail": {}},
+        {"stage": "slosh", "index": 1, "duration_s": 1.3, "learned_peak_m": 0.0071,
+         "accepted": False, "detail": {}},
+        {"stage": "slosh", "index": 2, "duration_s": 1.3, "learned_peak_m": 0.0051,
+         "accepted": True, "detail": {}}],
+    "predicted_peaks_m": {"analytic": 0.0049, "gru": 0.0051},
+}
 
 
 @dataclass
@@ -67,12 +80,15 @@ def frame(eta_m: float, shape: tuple[int, int]) -> tuple[np.ndarray, float, floa
 def write_campaign(root: Path, trials: int, *, name: str = "night",
                    image_shape: tuple[int, int] = (100, 320), missing: tuple[int, ...] = (),
                    crashed: tuple[int, ...] = (), failed: tuple[int, ...] = (),
-                   tap: Tap | None = None) -> Recorded:
+                   learned: tuple[int, ...] = (), tap: Tap | None = None) -> Recorded:
     """`trials` trial runs of the example recipes in turn. Indices (0-based) in `missing` lose
     their file after the run, those in `crashed` are left as a `.part` and recovered (as the
-    daemon does at start-up), those in `failed` stop half-way with an error. `tap` is the
+    daemon does at start-up), those in `failed` stop half-way with an error, those in `learned`
+    carry the meta of a recipe planned on a learned model (`plans.ocp.learned`). `tap` is the
     recorder's (the live view's `offer`)."""
     recipes = [Recipe.load(EXAMPLES / RECIPES[i % len(RECIPES)]) for i in range(trials)]
+    for i in learned:
+        recipes[i] = recipes[i].model_copy(update={"meta": {**recipes[i].meta, **LEARNED_META}})
     out = Recorded(root, name)
     predicted_model = MSDModel(tank=EXAMPLE_TANK)
     liquid = MSDModel(tank=EXAMPLE_TANK, c1=1.4)

@@ -30,7 +30,7 @@ from labd.report.writer import write_report
 from tests.report_campaign import BRIGHT, DARK, Recorded, write_campaign
 
 TRIALS = 7
-MISSING, CRASHED, FAILED = 1, 2, 3
+MISSING, CRASHED, FAILED, LEARNED = 1, 2, 3, 5
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
@@ -42,7 +42,7 @@ _IMG = re.compile(r'<img class="plot" data-figure="([a-z]+)"[^>]*src="data:image
 @pytest.fixture(scope="module")
 def night(tmp_path_factory: pytest.TempPathFactory) -> Recorded:
     return write_campaign(tmp_path_factory.mktemp("night"), TRIALS, missing=(MISSING,),
-                          crashed=(CRASHED,), failed=(FAILED,))
+                          crashed=(CRASHED,), failed=(FAILED,), learned=(LEARNED,))
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +71,7 @@ def test_every_trial_has_a_section_and_every_figure_decodes(report: Path) -> Non
     assert kinds.count("eta") == kinds.count("motion") == TRIALS - 1
     assert kinds.count("camera") == TRIALS - 1
     assert {"distributions", "night", "comparison"} <= set(kinds)
+    assert kinds.count("learning") == 1  # the one recipe planned on a learned model
     for kind, image in figures:
         pixels = np.asarray(image.convert("L"), dtype=float)
         assert pixels.std() > 5, f"{kind} figure is blank"
@@ -84,6 +85,8 @@ def test_missing_and_recovered_files_are_shown_as_such(report: Path, night: Reco
     assert 'data-file-state="recovered"' in sections[CRASHED]
     assert "recovered after a crash" in sections[CRASHED] and "interrupted" in sections[CRASHED]
     assert "RTC switch dropped" in sections[FAILED]
+    assert "OCP slosh on gru" in sections[LEARNED]
+    assert "Learning iterations: ocp-slosh-1332ms planned on gru" in report.read_text()
     html = report.read_text()
     assert "trial.interrupted" in html and "trial.failed" in html  # failures and pauses
 

@@ -61,6 +61,9 @@ def variant_of(meta: dict[str, Any] | None, kind: str) -> str:
         return f"{name} time-scaled" if meta.get("time_scaled") else name
     problem = meta.get("problem")
     if meta.get("generator") == "ocp" and isinstance(problem, dict):
+        learned = meta.get("learned_model")
+        if isinstance(learned, dict):
+            return f"OCP {problem.get('goal', '?')} on {learned.get('name', 'a learned model')}"
         if problem.get("hybrid"):
             return "hybrid OCP + ZV"
         return f"OCP {problem.get('goal', '?')}"

@@ -272,3 +272,29 @@ def comparison_figure(traces: Sequence[tuple[str, Series, float | None]]) -> byt
     bars_axes.legend(fontsize=7)
     bars_axes.grid(alpha=0.3, axis="x")
     return png(figure)
+
+
+def learning_figure(iterations: Sequence[dict[str, object]], *, measured_peak_m: float | None,
+                    predicted_peaks_m: dict[str, float]) -> bytes:
+    """A recipe planned on a learned model: the learned model's predicted peak |η| (mm) at each
+    iteration of the planner (filled: kept, hollow: rejected), against the peak the trial
+    measured and each model's prediction for the final profile."""
+    figure = _figure(7.5, 2.6, left=0.08, right=0.78, bottom=0.2)
+    axes = figure.add_subplot()
+    axes.xaxis.set_major_locator(MaxNLocator(integer=True))
+    index = np.array([float(it.get("index", i)) for i, it in enumerate(iterations)])  # type: ignore[arg-type]
+    peaks = np.array([float(it.get("learned_peak_m", np.nan)) for it in iterations]) * 1e3  # type: ignore[arg-type]
+    kept = np.array([bool(it.get("accepted")) for it in iterations])
+    axes.plot(index, peaks, "-", color="#888", lw=0.8)
+    axes.plot(index[kept], peaks[kept], "o", color=MODEL_COLOURS[1], label="kept")
+    axes.plot(index[~kept], peaks[~kept], "o", mfc="none", color=MODEL_COLOURS[1],
+              label="rejected")
+    for colour, (name, peak) in zip(MODEL_COLOURS, predicted_peaks_m.items(), strict=False):
+        axes.axhline(peak * 1e3, color=colour, ls=":", lw=1, label=f"final, {name}")
+    if measured_peak_m is not None:
+        axes.axhline(measured_peak_m * 1e3, color=MEASURED, lw=1.5, label="measured")
+    axes.set_xlabel("planner iteration")
+    axes.set_ylabel("peak |η| (mm)")
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return png(figure)

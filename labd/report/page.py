@@ -196,7 +196,8 @@ class Page:
 
     def _comparisons(self, trials: Sequence[Trial]) -> str:
         """Unshaped vs ZV vs time-scaled ZV (§4.3), the OCP goals (Fig. 5), hybrid (Fig. 6):
-        the first done trial of each variant, drawn when the campaign has two or more."""
+        the first done trial of each variant, drawn when the campaign has two or more; and the
+        planner's iterations of every recipe planned on a learned model."""
         first: dict[str, Trial] = {}
         for trial in trials:
             if trial.line.state == "done" and trial.file.readable and len(trial.file.eta):
@@ -219,7 +220,23 @@ class Page:
                 figures.comparison_figure(traces), title,
                 "Measured η of the first done trial of each variant, and the peaks measured "
                 "and predicted.", "comparison"))
+        out += [self._learning(trial) for trial in trials if _learned_iterations(trial)]
         return "\n".join(out)
+
+    @staticmethod
+    def _learning(trial: Trial) -> str:
+        meta = trial.file.recipe.get("meta") or {}
+        model = (meta.get("learned_model") or {}).get("name", "a learned model")
+        title = f"Learning iterations: {trial.line.recipe} planned on {model}"
+        peaks = {str(k): float(v) for k, v in (meta.get("predicted_peaks_m") or {}).items()
+                 if isinstance(v, int | float)}
+        return f"<h4>{_e(title)}</h4>" + _img(
+            figures.learning_figure(_learned_iterations(trial),
+                                    measured_peak_m=trial.line.peak_eta_measured_m,
+                                    predicted_peaks_m=peaks),
+            title, f"{meta.get('learned_method', 'the planner')}: the learned model's peak at "
+                   "each iteration, against the final profile's predictions and the measured "
+                   "peak.", "learning")
 
     # ----- one trial ---------------------------------------------------------------------
 
@@ -274,6 +291,16 @@ _CAPTIONS = {
     "motion": "Commanded and fed-back position, velocity and acceleration along the flask axis.",
     "camera": "The camera frame at the peak of |η|, with the fitted surface line.",
 }
+
+
+def _learned_iterations(trial: Trial) -> list[dict[str, object]]:
+    """The planner's iterations when the recipe was planned on a learned model (`plans.ocp.
+    learned` writes them into the recipe's meta), else []."""
+    meta = trial.file.recipe.get("meta") if trial.file.recipe else None
+    iterations = meta.get("learned_iterations") if isinstance(meta, dict) else None
+    if not isinstance(iterations, list):
+        return []
+    return [it for it in iterations if isinstance(it, dict)]
 
 
 def eta_limit_of(trial: Trial) -> float | None:
