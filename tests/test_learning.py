@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from learning_data import LINEAR_TWIN
 
 from plans.learning.dataset import Dataset, load_dataset
@@ -20,6 +22,7 @@ from plans.learning.train import TrainSettings, train
 from plans.models import EXAMPLE_TANK, Fluid, MSDModel
 from plans.models.kernel import Scalings, simulate_scaled
 from plans.models.learned import LearnedModel, ModelCardError
+from plans.models.modal_filter import ModalFilter
 from plans.models.resample import decimate, upsample
 
 torch.set_num_threads(1)
@@ -79,6 +82,20 @@ def test_scalings_act_as_the_twin_would_change_the_model() -> None:
                               0.004, np)
     assert np.allclose(delayed[:, 3:], 0.9 * MSDModel(tank=tank).simulate(acc, 0.004)[:, :-3],
                        atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(frequency=st.floats(0.75, 1.35), damping=st.floats(0.25, 4.0), gain=st.floats(0.6, 1.6))
+def test_any_modal_scaling_is_the_exact_filter_of_the_scaled_modes(frequency: float,
+                                                                    damping: float,
+                                                                    gain: float) -> None:
+    model = MSDModel(tank=EXAMPLE_TANK)
+    acc = _random_acc(2, 600, seed=5)
+    eta = simulate_scaled(model, acc, _scalings(2, frequency=frequency, damping=damping,
+                                                gain=gain), 0.004, np)
+    exact = ModalFilter(model.omega * frequency, model.zeta * damping, model.eta_gain * gain,
+                        0.004).run(acc)
+    assert np.max(np.abs(eta - exact)) < 1e-11
 
 
 def test_decimate_then_upsample_keeps_a_ramp_inside_the_record() -> None:

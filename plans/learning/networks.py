@@ -147,7 +147,7 @@ def regularisation(net: SloshNet, outputs: dict[str, torch.Tensor],
                    h: Hyperparameters) -> torch.Tensor:
     """The non-data terms of the loss, in units of the normalised η²: scalings away from nominal
     (log factors and delay / its bound), and the residual's size and roughness."""
-    total = torch.zeros((), dtype=torch.float64)
+    total = torch.zeros((), dtype=torch.float64, device=net.eta_scale.device)
     if "scalings" in outputs:
         s = outputs["scalings"].to(torch.float64)
         factors = torch.log(s[:, [0, 1, 2, 4]])

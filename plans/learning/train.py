@@ -134,7 +134,7 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
                              f"{checkpoint['identity']}, now {_identity(settings, data)}")
         net.load_state_dict(checkpoint["net"])
         optimiser.load_state_dict(checkpoint["optimiser"])
-        torch.set_rng_state(checkpoint["torch_rng"])
+        torch.set_rng_state(checkpoint["torch_rng"].cpu())  # map_location moved it
         history, best, bad_epochs = checkpoint["history"], checkpoint["best"], checkpoint["bad"]
         start_epoch = len(history)
 
