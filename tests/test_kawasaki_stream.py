@@ -403,3 +403,21 @@ def test_the_fifo_length_nudges_the_timing_only_once_it_is_known(krnx: EmulatorK
     deep = Streamer(krnx, plan, depth=4)
     deep._length_known = True
     assert [deep.nudge_ns(n) for n in (1, 2, 3, 4, 5)] == [-eighth, -eighth, 0, 0, eighth]
+
+
+@pytest.mark.parametrize("rt_process", [False, True])
+async def test_an_abort_before_the_stream_starts_is_not_lost(emulator: Emulator,
+                                                             rt_process: bool) -> None:
+    """The scheduler may abort a trial before iterating it: the stream then stops at its first
+    cycle, nothing is sent, and the next trial is not stopped by that old abort."""
+    async with Robot.for_emulator(emulator, rt_process=rt_process) as robot:
+        start = await robot.pose()
+        trial = robot.run(cycloid(0.03, 0.3), start)
+        trial.abort()
+        result = await trial.wait()
+        assert not result.completed and result.samples_sent == 0
+        assert "stopped on request" in str(result.fault)
+        assert emulator.received_samples() == []
+        await robot.reset()
+        again = await robot.run(cycloid(0.03, 0.3), start).wait()
+        assert again.completed, again.reason

@@ -236,6 +236,7 @@ class TrialRun:
                  plan: StreamPlan | None = None) -> None:
         self.robot, self.recipe, self.start_pose = robot, recipe, start_pose
         self._plan = plan
+        robot.streaming.new_stream()  # from here on an abort() holds, even before the stream
         self.result: RunResult | None = None
         self._generator = self._generate()
 

@@ -82,10 +82,7 @@ def _child(factory: KrnxFactory, conn: Connection, stop: Any, lifeline: Connecti
             try:
                 if name == "plan":
                     relay(("ok", plan_stream(krnx, *args, **kwargs)))
-                elif name == "stream":
-                    stop.clear()
-                    if parent_gone.is_set():
-                        stop.set()
+                elif name == "stream":  # the stop flag is the parent's to clear (new_stream)
                     streamer = Streamer(krnx, *args, stop_event=stop,
                                         on_feedback=lambda fb: relay(("feedback", fb)), **kwargs)
                     result = streamer.run()
@@ -232,8 +229,13 @@ class ProcessKrnx(KrnxApi):
             raise value
         return value  # type: ignore[no-any-return]
 
+    def new_stream(self) -> None:
+        """Forget a stop asked for an earlier stream (the flag is shared with the child)."""
+        self._stop.clear()
+
     def stop_stream(self) -> None:
-        """Ask the child's streamer for a controlled stop at its next cycle."""
+        """Ask the child's streamer for a controlled stop at its next cycle, or at its first if
+        it has not started yet."""
         self._stop.set()
 
     # --- forwarded calls -----------------------------------------------------------------

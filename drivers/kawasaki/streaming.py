@@ -1,8 +1,10 @@
 """Where a trial's stream runs: behind one small protocol, so `Robot` never asks which.
 
     Streaming.plan(...)         the IK of a recipe next to the KRNX connection (plan_stream)
+    Streaming.new_stream()      forget a stop asked for an earlier stream (a trial starts)
     Streaming.stream(plan, …)   run a `Streamer` over it, blocking; feedback through a callback
-    Streaming.stop_stream()     ask the running stream to stop at its next cycle
+    Streaming.stop_stream()     ask the stream to stop at its next cycle (at its first, if it
+                                has not started yet: an abort is never lost)
 
 Two implementations: `InThreadStreaming` over any `KrnxApi`, in the calling thread, and
 `rt_process.ProcessKrnx`, which is a `KrnxApi` and a `Streaming` at once and runs both in its
@@ -30,6 +32,8 @@ class Streaming(Protocol):
     def stream(self, plan: StreamPlan, on_feedback: Callable[[Feedback], None] | None = None,
                **streamer_options: Any) -> StreamResult: ...
 
+    def new_stream(self) -> None: ...
+
     def stop_stream(self) -> None: ...
 
 
@@ -46,9 +50,11 @@ class InThreadStreaming:
 
     def stream(self, plan: StreamPlan, on_feedback: Callable[[Feedback], None] | None = None,
                **streamer_options: Any) -> StreamResult:
-        self._stop.clear()
         return Streamer(self.krnx, plan, on_feedback=on_feedback, stop_event=self._stop,
                         **streamer_options).run()
+
+    def new_stream(self) -> None:
+        self._stop.clear()
 
     def stop_stream(self) -> None:
         self._stop.set()
