@@ -13,6 +13,7 @@ import ctypes
 import json
 import os
 import random
+import re
 import shutil
 import socket
 import subprocess
@@ -198,3 +199,14 @@ def test_nobody_listening_is_a_clear_error_too() -> None:
     assert isinstance(steps, dict)
     assert steps["open"]["ok"] is False and steps["open"]["code"] == KrnxCode.E_SOCK
     assert f"cannot connect to the controller at {host}" in steps["open"]["message"]
+
+
+def test_every_return_code_of_the_header_is_a_krnx_code() -> None:
+    """krnx.h's KRNX_NOERROR, KRNX_E_* and KRNX_WARN_* defines, value for value."""
+    text = (VENDOR / "krnx.h").read_bytes().decode("latin-1")  # its comments are Shift-JIS
+    defined = {name: int(value, 16) * (-1 if sign else 1) for name, sign, value in re.findall(
+        r"#define\s+KRNX_((?:E|WARN)_\w+)\s+\((-?)0x([0-9a-fA-F]+)\)", text)}
+    assert len(defined) > 40
+    assert {name: int(KrnxCode[name]) for name in defined if name in KrnxCode.__members__} \
+        == defined
+    assert KrnxCode.NOERROR == 0
