@@ -111,7 +111,7 @@ def test_a_controller_that_will_not_send_the_pose_fails_the_open(library: Path) 
     raw = ctypes.CDLL(str(library))
     raw.fake_refuse_kind(CyclicKind.XYZOAT)
     try:
-        with pytest.raises(KrnxError, match=r"KRNX_E_RT_NOTSUPPORTED.*0x0017.*XYZOAT"):
+        with pytest.raises(KrnxError, match=r"KRNX_E_RT_NOTSUPPORTED.*sends 0x0017.*XYZOAT"):
             CtypesKrnx(library, "192.168.0.2").open()
     finally:
         raw.fake_refuse_kind(0)

@@ -58,6 +58,23 @@ def test_the_version_string_is_read() -> None:
     assert version.startswith("KRNX Linux-x86_64 DEV 2.7.2 2023/04/26")
 
 
+def test_the_library_keeps_the_requested_cyclic_kind_and_reports_the_controllers() -> None:
+    """What krnx_GetRtCyclicDataKind returns: (the kind asked for, the kind the controller
+    sends). With no controller the second stays at the default (LEGACY) after a set, which is
+    why `select_cyclic_kind` waits for the controller before it fails. Run in a child process:
+    it touches the library's state for controller 0."""
+    probe = ("import ctypes, sys; lib = ctypes.CDLL(sys.argv[1]); a, b = ctypes.c_ushort(),"
+             " ctypes.c_ushort(); k = lambda: (lib.krnx_GetRtCyclicDataKind(0, ctypes.byref(a),"
+             " ctypes.byref(b)), a.value, b.value); before = k();"
+             " s = lib.krnx_SetRtCyclicDataKind(0, ctypes.c_ushort(int(sys.argv[2])));"
+             " print(before, s, k())")
+    out = subprocess.run([sys.executable, "-c", probe, str(LIBRARY), str(DRIVER_CYCLIC_KIND)],
+                         capture_output=True, text=True, timeout=CHILD_TIMEOUT, check=True)
+    legacy = int(CyclicKind.LEGACY)
+    assert out.stdout.split("\n")[-2] == \
+        f"(0, {legacy}, {legacy}) 0 (0, {int(DRIVER_CYCLIC_KIND)}, {legacy})"
+
+
 @pytest.fixture(scope="module")
 def header_layout(tmp_path_factory: pytest.TempPathFactory) -> dict[str, int]:
     """sizeof / offsetof / constants as gcc lays them out from the vendor's krnx.h."""

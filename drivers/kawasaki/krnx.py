@@ -16,6 +16,7 @@ the event loop before and after a trial); implementations serialise calls with a
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -102,17 +103,25 @@ class KrnxApi(ABC):
     def get_rt_cyclic_data_kind(self) -> tuple[int, int]:
         """krnx_GetRtCyclicDataKind: (the kind KRNX asked for, the kind the controller sends)."""
 
-    def select_cyclic_kind(self, kind: int = DRIVER_CYCLIC_KIND) -> None:
-        """Select `kind` and check that the controller sends it (KrnxError otherwise).
+    def select_cyclic_kind(self, kind: int = DRIVER_CYCLIC_KIND, timeout: float = 0.5) -> None:
+        """Select `kind`, then wait until the controller sends it (KrnxError after `timeout` s).
 
-        Called by `open()`: without CyclicKind.XYZOAT the tool pose reads as zeros."""
+        Called by `open()`: without CyclicKind.XYZOAT the tool pose reads as zeros. libkrnx keeps
+        the requested kind at once (GetRtCyclicDataKind's first value) while the second, what the
+        controller sends, changes only when the controller's packets do: hence the wait."""
         self.set_rt_cyclic_data_kind(kind)
-        requested, sent = self.get_rt_cyclic_data_kind()
-        if requested & kind != kind or sent & kind != kind:
-            missing = CyclicKind(kind & ~(requested & sent))
-            raise KrnxError("krnx_SetRtCyclicDataKind", KrnxCode.E_RT_NOTSUPPORTED,
-                            f"asked for cyclic kind 0x{kind:04X}, the controller sends"
-                            f" 0x{sent:04X} (KRNX 0x{requested:04X}); missing {missing!r}")
+        deadline = time.monotonic() + timeout
+        while True:
+            requested, sent = self.get_rt_cyclic_data_kind()
+            if requested & kind == kind and sent & kind == kind:
+                return
+            if time.monotonic() > deadline:
+                missing = CyclicKind(kind & ~(requested & sent))
+                raise KrnxError("krnx_SetRtCyclicDataKind", KrnxCode.E_RT_NOTSUPPORTED,
+                                f"asked for cyclic kind 0x{kind:04X}; after {timeout} s the"
+                                f" controller sends 0x{sent:04X} (KRNX 0x{requested:04X}),"
+                                f" missing {missing!r}")
+            time.sleep(0.004)
 
     @abstractmethod
     def get_robot_name(self, robot: int) -> str:
