@@ -187,6 +187,7 @@ def run_sequence(host: str) -> dict[str, object]:
     return json.loads(child.stdout.splitlines()[-1])  # type: ignore[no-any-return]
 
 
+@pytest.mark.slow
 def test_a_controller_that_does_not_answer_is_a_clear_error_with_no_crash_and_no_hang(
         controller: FakeController) -> None:
     report = run_sequence(controller.host)
@@ -210,6 +211,7 @@ def test_a_controller_that_does_not_answer_is_a_clear_error_with_no_crash_and_no
     assert as_api.startswith(b"\x02") and b"connect" in as_api and as_api.endswith(b"\x03")
 
 
+@pytest.mark.slow
 def test_nobody_listening_is_a_clear_error_too() -> None:
     host = f"127.{random.randint(20, 250)}.{random.randint(1, 250)}.15"
     steps = run_sequence(host)["steps"]
