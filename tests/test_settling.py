@@ -98,3 +98,37 @@ def test_free_decay_time_matches_the_first_modes_envelope() -> None:
     expected = np.log(0.004 / 0.0005) / (MODEL.zeta[0] * MODEL.omega[0])
     assert free_decay_time(MODEL, state, 0.0005) == pytest.approx(expected, rel=1e-9)
     assert free_decay_time(MODEL, np.zeros((MODEL.n_modes, 2)), 0.0005) == 0.0
+
+
+def _frames_after_fast_move(seconds: float, rng: np.random.Generator) -> np.ndarray:
+    n = round(seconds / CAMERA_DT)
+    eta = MODEL.simulate(np.zeros(n), CAMERA_DT, initial_state=_state_after_fast_move())
+    return eta + rng.normal(0.0, 1e-4, n)
+
+
+def test_the_decision_damps_when_the_estimate_is_good() -> None:
+    from plans.settling.decide import decide
+
+    frames = _frames_after_fast_move(0.3, np.random.default_rng(5))
+    decision = decide(MODEL, frames, CAMERA_DT, threshold_m=0.0005, lead_s=0.02)
+    assert decision.move is not None, decision.reason
+    assert decision.reason.startswith("damp")
+
+
+def test_the_decision_falls_back_to_waiting_when_the_camera_goes_silent() -> None:
+    from plans.settling.decide import decide
+
+    frames = _frames_after_fast_move(0.3, np.random.default_rng(6))
+    frames[10:] = np.nan  # the camera stops after 10 frames
+    decision = decide(MODEL, frames, CAMERA_DT, threshold_m=0.0005, lead_s=0.02)
+    assert decision.move is None and "camera silent" in decision.reason
+    assert decide(MODEL, [], CAMERA_DT, threshold_m=0.0005, lead_s=0.0).move is None
+
+
+def test_the_decision_falls_back_to_waiting_on_frames_the_model_cannot_explain() -> None:
+    from plans.settling.decide import decide
+
+    t = np.arange(60) * CAMERA_DT
+    frames = 0.003 * np.sign(np.sin(2 * np.pi * 9.0 * t))
+    decision = decide(MODEL, frames, CAMERA_DT, threshold_m=0.0005, lead_s=0.02)
+    assert decision.move is None and "poor estimate" in decision.reason

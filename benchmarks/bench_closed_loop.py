@@ -1,0 +1,245 @@
+"""Closed-loop figures (issue 17) on two twins: the default one, and one that sloshes more
+(gain_scale 1.2, frequency_scale 0.95).
+
+The plant is the twin's liquid truth (`drivers.twin.liquid.LiquidTruth`) run offline on each
+recipe's accelerations, not the simulated daemon; the planners never see it. Per twin:
+
+1. the 0.6 m time-optimal move, η ≤ 5 mm, 1 s settle window: planned on the analytic model, on
+   learned models trained here on a small twin dataset (reduced: a few dozen trajectories, a few
+   epochs), and after learning across trials; measured peak, duration, trials, and the shortest
+   duration that keeps the twin's true peak under 5 mm, found by bisection on the truth;
+2. slosh minimisation at a fixed 1.5 s: the measured peak and residual, analytic against learned;
+3. active settling over a campaign of random recipes: the settle wait per trial with and without
+   it, trials per hour, and |η| when the next trial starts;
+4. the planning time per iteration against the plain convex plan.
+
+    PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6] [--no-train]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
+from plans.ilc import LearningLoop, LearnSpec
+from plans.models import EXAMPLE_TANK, MSDModel
+from plans.ocp import OCPProblem, plan
+from plans.ocp.feasibility import min_peak, prediction_for
+from plans.ocp.prediction import hit_endpoints
+from plans.profiles.randomized import random_recipes
+from plans.recipe import Recipe
+from plans.settling.decide import decide
+
+MODEL = MSDModel(tank=EXAMPLE_TANK)
+DT = 0.004
+CAMERA_DT = 1 / 180
+ETA_MAX = 0.005
+TWINS = {"default": LiquidTruthConfig(),
+         "sloshier": LiquidTruthConfig(gain_scale=1.2, frequency_scale=0.95)}
+THRESHOLD_M, HOLD_S = 0.0005, 0.5  # the campaign's default settle rule
+OBSERVE_S = 0.3
+CAMERA_NOISE_M = 1e-4
+PLANNING_BUDGET_S = 0.2
+"""s from the last observed frame to the damping move's start, counted in the wait; the wall
+time the observer and planner really took on this machine is printed beside it."""
+
+
+def measure(truth: LiquidTruth, acc: np.ndarray, settle_s: float = 1.0) -> np.ndarray:
+    return truth.simulate(np.concatenate([acc, np.zeros(round(settle_s / DT))]), DT)
+
+
+def true_bound(truth: LiquidTruth) -> float:
+    """Shortest duration (s) whose model min-peak motion keeps the true peak ≤ 5 mm."""
+    problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX)
+    prediction = prediction_for(problem)
+
+    def peak(n: int) -> float:
+        acc = hit_endpoints(min_peak(problem, n, prediction).acc, DT, 0.6)
+        return float(np.max(np.abs(measure(truth, acc))))
+
+    low, high = 250, 600
+    while high - low > 1:
+        mid = (low + high) // 2
+        low, high = (low, mid) if peak(mid) <= ETA_MAX else (mid, high)
+    return high * DT
+
+
+def peaks(truth: LiquidTruth, recipe: Recipe) -> tuple[float, float]:
+    eta = measure(truth, np.asarray(recipe.a))
+    return float(np.max(np.abs(eta))), float(np.max(np.abs(eta[recipe.n_samples:])))
+
+
+def train_models(config: LiquidTruthConfig, folder: Path, epochs: int, count: int) -> dict:
+    """Tuning and residual models trained on `count` twin trajectories (reduced run)."""
+    from plans.learning.dataset import load_dataset
+    from plans.learning.networks import Hyperparameters
+    from plans.learning.pipeline import fit
+    from plans.learning.train import TrainSettings
+    from plans.models.learned import LearnedModel
+    from tests.learning_data import write_twin_dataset
+
+    data = load_dataset(write_twin_dataset(folder / "twin.h5", count=count, length_s=6.0,
+                                           truth=config))
+    models = {}
+    for arch in ("tuning", "residual"):
+        start = time.perf_counter()
+        settings = TrainSettings(arch, Hyperparameters(hidden=16), max_epochs=epochs,
+                                 patience=epochs, progress=False)
+        fitted = fit(settings, data, folder / arch, name=arch)
+        models[arch] = LearnedModel.load(fitted.path)
+        print(f"    trained {arch}: {time.perf_counter() - start:.0f} s, {epochs} epochs")
+    return models
+
+
+def time_optimal(name: str, truth: LiquidTruth, models: dict) -> None:
+    problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX)
+    start = time.perf_counter()
+    analytic = plan(problem)
+    plain_s = time.perf_counter() - start
+    bound = true_bound(truth)
+    peak, _ = peaks(truth, analytic)
+    print(f"  time-optimal 0.6 m, η ≤ 5 mm; true-optimum bound (bisection on the truth) "
+          f"{bound:.3f} s")
+    print(f"    analytic:       {analytic.duration:.3f} s, measured peak {peak * 1e3:.2f} mm, "
+          f"planning {plain_s:.2f} s")
+    for arch, model in models.items():
+        from plans.ocp.learned import plan_on_learned
+
+        result = plan_on_learned(problem, model)
+        peak, _ = peaks(truth, result.recipe)
+        per_iter = result.planning_time_s / max(1, len(result.iterations))
+        print(f"    on {arch:9s}:   {result.recipe.duration:.3f} s, measured peak "
+              f"{peak * 1e3:.2f} mm, predicted {result.peaks_m[model.name] * 1e3:.2f} mm, "
+              f"{len(result.iterations)} iterations, {per_iter:.2f} s/iteration "
+              f"({per_iter / plain_s:.1f}× the plain plan), converged {result.converged}")
+    loop = LearningLoop(LearnSpec(target="time", eta_max=ETA_MAX, trials=5), MODEL)
+    recipe = loop.first_plan()
+    start = time.perf_counter()
+    while True:
+        step = loop.observe(measure(truth, np.asarray(recipe.a)))
+        if step.done:
+            break
+        recipe = step.next_recipe
+    replan_s = (time.perf_counter() - start) / len(loop.records)
+    trail = ", ".join(f"{r.duration_s:.3f} s/{r.measured_peak_m * 1e3:.2f} mm"
+                      for r in loop.records)
+    final = loop.records[-1]
+    print(f"    learning (ILC): {len(loop.records)} trials [{trail}]; final "
+          f"{final.duration_s:.3f} s = {final.duration_s / bound:.3f}× the bound, "
+          f"{'in band' if final.in_band else 'NOT in band'}; {replan_s:.2f} s per update")
+
+
+def slosh(name: str, truth: LiquidTruth) -> None:
+    problem = OCPProblem(goal="slosh", distance=0.6, duration=1.5, eta_max=ETA_MAX)
+    peak, residual = peaks(truth, plan(problem))
+    loop = LearningLoop(LearnSpec(target="slosh", duration=1.5, trials=4), MODEL)
+    recipe = loop.first_plan()
+    while True:
+        step = loop.observe(measure(truth, np.asarray(recipe.a)))
+        if step.done:
+            break
+        recipe = step.next_recipe
+    best = min(loop.records, key=lambda r: r.measured_cost)
+    print(f"  slosh at 1.5 s: analytic measured peak {peak * 1e3:.2f} mm, residual "
+          f"{residual * 1e3:.2f} mm; after learning ({len(loop.records)} trials) peak "
+          f"{best.measured_peak_m * 1e3:.2f} mm, residual {best.measured_residual_m * 1e3:.2f} mm")
+
+
+def quiet_after(eta: np.ndarray, start: int) -> float | None:
+    """Seconds from sample `start` until |η| has stayed below the threshold for HOLD_S."""
+    hold = round(HOLD_S / DT)
+    loud = np.abs(eta[start:]) > THRESHOLD_M
+    last_loud = -1
+    for k in range(len(loud)):
+        if loud[k]:
+            last_loud = k
+        elif k - last_loud >= hold:
+            return (k + 1) * DT
+    return None
+
+
+def settle_trial(truth: LiquidTruth, acc: np.ndarray, active: bool,
+                 rng: np.random.Generator) -> tuple[float, float, str, float]:
+    """The settle wait (s) after one trial, |η| (m) when the next starts, how it settled, and
+    the planning wall time (s)."""
+    tail = round(30.0 / DT)
+    passive = truth.simulate(np.concatenate([acc, np.zeros(tail)]), DT)
+    wait = quiet_after(passive, len(acc))
+    at_start = abs(passive[len(acc) + round(wait / DT)])
+    if not active:
+        return wait, at_start, "waited", 0.0
+    n_obs = round(OBSERVE_S / DT)
+    seen_t = np.arange(0.0, OBSERVE_S, CAMERA_DT)
+    window = passive[len(acc): len(acc) + n_obs + 1]
+    frames = np.interp(seen_t, np.arange(len(window)) * DT, window)
+    frames += rng.normal(0.0, CAMERA_NOISE_M, frames.size)
+    started = time.perf_counter()
+    decision = decide(MODEL, frames, CAMERA_DT, threshold_m=THRESHOLD_M,
+                      lead_s=PLANNING_BUDGET_S, measurement_std_m=CAMERA_NOISE_M)
+    planning = time.perf_counter() - started
+    if decision.move is None:
+        return wait, at_start, decision.reason, planning
+    lead = n_obs + round(PLANNING_BUDGET_S / DT)
+    damp = np.asarray(decision.move.recipe.a)
+    active_eta = truth.simulate(np.concatenate([acc, np.zeros(lead), damp, np.zeros(tail)]), DT)
+    quiet = quiet_after(active_eta, len(acc) + lead + len(damp))
+    total = (lead + len(damp)) * DT + quiet
+    return total, abs(active_eta[len(acc) + round(total / DT)]), "damped", planning
+
+
+def settling(name: str, truth: LiquidTruth, trials: int) -> None:
+    recipes = random_recipes(11, trials)
+    for active in (False, True):
+        rng = np.random.default_rng(0)
+        waits, starts, modes, planning = [], [], [], []
+        motion = 0.0
+        for recipe in recipes:
+            wait, eta0, mode, spent = settle_trial(truth, np.asarray(recipe.a), active, rng)
+            planning.append(spent)
+            waits.append(wait)
+            starts.append(eta0)
+            modes.append(mode)
+            motion += recipe.duration + recipe.settle_s
+        per_hour = 3600 * len(recipes) / (motion + sum(waits))
+        damped = sum(m == "damped" for m in modes)
+        print(f"  settling {'active ' if active else 'passive'} ({len(recipes)} random trials): "
+              f"wait mean {np.mean(waits):.2f} s, max {np.max(waits):.2f} s; "
+              f"{per_hour:.0f} trials/h; |η| at the next start mean "
+              f"{np.mean(starts) * 1e3:.3f} mm, max {np.max(starts) * 1e3:.3f} mm"
+              + (f"; damped {damped}, fell back {len(modes) - damped}; observe+plan wall "
+                 f"time mean {np.mean(planning):.2f} s (budgeted {PLANNING_BUDGET_S} s)"
+                 if active else ""))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=50, help="settling campaign length")
+    parser.add_argument("--epochs", type=int, default=6, help="training epochs (reduced)")
+    parser.add_argument("--count", type=int, default=48, help="training trajectories")
+    parser.add_argument("--no-train", action="store_true", help="skip the learned models")
+    args = parser.parse_args()
+    print("bench_closed_loop: the plant is the twin's truth offline (not the daemon); the "
+          "machine is shared and loaded, so times are indicative")
+    for name, config in TWINS.items():
+        truth = LiquidTruth(MODEL, config)
+        print(f"twin {name}: {config.model_dump(include={'gain_scale', 'frequency_scale'})}")
+        models = {}
+        if not args.no_train:
+            with tempfile.TemporaryDirectory() as folder:
+                models = train_models(config, Path(folder), args.epochs, args.count)
+                time_optimal(name, truth, models)
+        else:
+            time_optimal(name, truth, models)
+        slosh(name, truth)
+        settling(name, truth, args.trials)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
