@@ -145,10 +145,10 @@ def slosh(name: str, truth: LiquidTruth) -> None:
         if step.done:
             break
         recipe = step.next_recipe
-    best = min(loop.records, key=lambda r: r.measured_cost)
+    trail = ", ".join(f"{r.measured_peak_m * 1e3:.2f}/{r.measured_residual_m * 1e3:.2f}/"
+                      f"{r.measured_cost:.3f}" for r in loop.records)
     print(f"  slosh at 1.5 s: analytic measured peak {peak * 1e3:.2f} mm, residual "
-          f"{residual * 1e3:.2f} mm; after learning ({len(loop.records)} trials) peak "
-          f"{best.measured_peak_m * 1e3:.2f} mm, residual {best.measured_residual_m * 1e3:.2f} mm")
+          f"{residual * 1e3:.2f} mm; learning, per trial peak/residual (mm)/J (s): {trail}")
 
 
 def quiet_after(eta: np.ndarray, start: int) -> float | None:
