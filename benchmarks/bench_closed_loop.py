@@ -77,15 +77,22 @@ def peaks(truth: LiquidTruth, recipe: Recipe) -> tuple[float, float]:
 
 def train_models(config: LiquidTruthConfig, folder: Path, epochs: int, count: int) -> dict:
     """Tuning and residual models trained on `count` twin trajectories (reduced run)."""
+    from labd.cli import main as labd
     from plans.learning.dataset import load_dataset
     from plans.learning.networks import Hyperparameters
     from plans.learning.pipeline import fit
     from plans.learning.train import TrainSettings
     from plans.models.learned import LearnedModel
-    from tests.learning_data import write_twin_dataset
 
-    data = load_dataset(write_twin_dataset(folder / "twin.h5", count=count, length_s=6.0,
-                                           truth=config))
+    twin = folder / "twin.toml"
+    twin.write_text(f"[twin]\ngain_scale = {config.gain_scale}\n"
+                    f"frequency_scale = {config.frequency_scale}\n")
+    dataset = folder / "twin.h5"
+    if labd(["--config", str(twin), "dataset", "synth", "--mix", "seed", "--count", str(count),
+             "--seed", "5", "--length", "6", "--validation-fraction", "0.25",
+             "-o", str(dataset)]) != 0:
+        raise RuntimeError("labd dataset synth failed")
+    data = load_dataset(dataset)
     models = {}
     for arch in ("tuning", "residual"):
         start = time.perf_counter()

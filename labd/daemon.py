@@ -117,7 +117,7 @@ def _trial_context(settings: Settings, station: Station, recorder: Recorder,
         publish=publish, config_snapshot=settings.model_dump(mode="json"),
         pump=pump, settle_monitor=monitor, disk=_disk_budget(settings),
         images=settings.recorder.images, vision_roi_offset=_vision_offset(settings),
-        learned=learned,
+        learned=learned, simulated=settings.simulated,
         calibration=(station.extractor.calibration.model_dump(mode="json")
                      if station.extractor.calibration is not None else None))
 

@@ -51,6 +51,10 @@ class SettleRule(BaseModel):
     hold_s: float = Field(default=0.5, ge=0, le=60, allow_inf_nan=False)
     timeout_s: float = Field(default=60.0, gt=0, le=3600, allow_inf_nan=False)
     model_cycles: float = Field(default=4.0, gt=0, le=50, allow_inf_nan=False)
+    active: bool | None = Field(
+        default=None, description="active settling: estimate the sloshing from the camera and "
+        "damp it with a short move (`plans.settling`), falling back to waiting when the estimate "
+        "is poor; None: on in simulation, off on the real station")
 
 
 class RetryPolicy(BaseModel):

@@ -77,7 +77,7 @@ def write_campaign(recipes: Sequence[Recipe], directory: Path, name: str, *,
     lines = [f"name = {json.dumps(name)}", ""]
     policy = policy or CampaignPolicy()
     lines += _toml_table("policy", policy.model_dump(exclude={"settle", "retry"}))
-    lines += _toml_table("policy.settle", policy.settle.model_dump())
+    lines += _toml_table("policy.settle", policy.settle.model_dump(exclude_none=True))
     lines += _toml_table("policy.retry", policy.retry.model_dump())
     for index, recipe in enumerate(recipes):
         relative = f"{RECIPE_DIR}/{index:05d}_{recipe.file_stem}.json"

@@ -31,29 +31,37 @@ class SettleOutcome:
 
 
 class SettleMonitor:
-    """A frame listener keeping the last few seconds of trusted |η| (m) on the host clock."""
+    """A frame listener keeping the last few seconds of trusted η (m) on the host clock."""
 
     def __init__(self, horizon_s: float = 120.0) -> None:
         self._horizon_ns = int(horizon_s * 1e9)
         self._samples: deque[tuple[int, float]] = deque()
 
     def __call__(self, frame: Frame, fit: SurfaceFit) -> None:
-        if not fit.ok:
-            return
-        t = frame.host_time_ns
-        self._samples.append((t, abs(fit.eta_m)))
-        while self._samples and self._samples[0][0] < t - self._horizon_ns:
+        if fit.ok:
+            self.add(frame.host_time_ns, fit.eta_m)
+
+    def add(self, t_ns: int, eta_m: float) -> None:
+        """One trusted η (m, signed) at host monotonic time `t_ns`."""
+        self._samples.append((t_ns, eta_m))
+        while self._samples and self._samples[0][0] < t_ns - self._horizon_ns:
             self._samples.popleft()
+
+    def since(self, t_ns: int) -> tuple[list[int], list[float]]:
+        """The trusted frames' times (ns) and η (m) from `t_ns` on (active settling's data)."""
+        recent = [(t, eta) for t, eta in self._samples if t >= t_ns]
+        return [t for t, _ in recent], [eta for _, eta in recent]
 
     def settled_for(self, threshold_m: float, now_ns: int) -> tuple[float, float | None]:
         """How long (s) |η| has stayed below `threshold_m` up to `now_ns`, and the last |η|."""
         if not self._samples:
             return 0.0, None
-        last_t, last_eta = self._samples[-1]
+        last_t, last_signed = self._samples[-1]
+        last_eta = abs(last_signed)
         if now_ns - last_t > 0.5e9:  # no trusted frame lately: nothing is known
             return 0.0, last_eta
         for t, eta in reversed(self._samples):
-            if eta > threshold_m:
+            if abs(eta) > threshold_m:
                 return (now_ns - t) / 1e9, last_eta
         return (now_ns - self._samples[0][0]) / 1e9, last_eta
 

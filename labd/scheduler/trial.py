@@ -28,6 +28,7 @@ from labd.journal.records import ClaimedItem, TrialResult, TrialStatus
 from labd.recorder import Recorder, topics
 from labd.recorder.modes import FrameSelector, ImageRecording
 from labd.recorder.trial import RecorderError, TrialRecording
+from labd.scheduler import active_settle
 from labd.scheduler.capture import TrialCapture
 from labd.scheduler.disk import DiskBudget, DiskError, disk_failure_reason, salvage
 from labd.scheduler.frames import FramePump
@@ -113,6 +114,7 @@ class TrialContext:
     vision_roi_offset: tuple[int, int] = (0, 0)
     last_motion_end_ns: int | None = None
     learned: LearnedModel | None = None  # predicts beside the analytic model (`model.learned`)
+    simulated: bool = False  # the twin stands in for the station: active settling is on by default
 
 
 @dataclass
@@ -165,6 +167,7 @@ class TrialRunner:
                 pose = await self._reposition(pose, placement, details)
             if self._abort is not None:
                 return self._aborted_before_motion(started_wall, details)
+            await self._settle_actively(pose, details)
             # The trial's IK runs while the liquid settles.
             planning = asyncio.create_task(ctx.robot.plan(placement.recipe, pose))
             try:
@@ -187,6 +190,20 @@ class TrialRunner:
         if self._abort is not None:
             return self._aborted_before_motion(started_wall, details)
         return await self._record(placement.recipe, pose, plan, started_wall, details)
+
+    async def _settle_actively(self, pose: Pose, details: dict[str, Any]) -> None:
+        """Damp the liquid with a short move back to `pose`, when active settling is on and the
+        camera's estimate allows it (`labd.scheduler.active_settle`); the wait still follows."""
+        ctx, rule = self.ctx, self.item.policy.settle
+        if (ctx.settle_monitor is None or ctx.last_motion_end_ns is None
+                or not active_settle.enabled(rule, simulated=ctx.simulated, has_camera=True)):
+            return
+        outcome = await active_settle.settle_actively(
+            rule, monitor=ctx.settle_monitor, model=ctx.model, limits=ctx.limits,
+            robot=ctx.robot, pose=pose, last_motion_end_ns=ctx.last_motion_end_ns)
+        if outcome.damped:
+            ctx.last_motion_end_ns = time.monotonic_ns()
+        details["active_settling"] = outcome.detail()
 
     async def _reposition(self, pose: Pose, placement: Placement,
                           details: dict[str, Any]) -> Pose:

@@ -1,0 +1,124 @@
+"""Active settling in the scheduler (`labd.scheduler.active_settle`) with a fake arm: the damping
+move runs when the camera's frames give a trusted estimate, and the scheduler falls back to
+waiting when the camera goes silent or the frames make no sense."""
+
+from __future__ import annotations
+
+import time
+from functools import cache
+
+import numpy as np
+
+from labd.scheduler.active_settle import enabled, frames_on_grid, settle_actively
+from labd.scheduler.settle import SettleMonitor
+from plans.campaign import SettleRule
+from plans.models import EXAMPLE_TANK, MSDModel
+from plans.ocp import OCPProblem, plan
+from plans.recipe import Limits
+from tests.test_run_engine import HOME, FakeRobot
+
+MODEL = MSDModel(tank=EXAMPLE_TANK)
+CAMERA_DT = 1 / 180
+RULE = SettleRule(mode="camera", threshold_m=0.0005, hold_s=0.2)
+LEAD_S = 3.0  # generous: the test must not depend on how fast this machine plans
+
+
+@cache
+def _state_after_fast_move() -> np.ndarray:
+    recipe = plan(OCPProblem(goal="time", distance=0.6, eta_max=0.005, settle=0.0))
+    _, state = MODEL.simulate(np.asarray(recipe.a), recipe.dt, return_state=True)
+    return state
+
+
+def _sloshing_frames(monitor: SettleMonitor, end_ns: int, seconds: float,
+                     silent_after: int | None = None) -> None:
+    """Frames of the model's free decay after the 0.6 m time-optimal move, from `end_ns`."""
+    state = _state_after_fast_move()
+    n = round(seconds / CAMERA_DT)
+    eta = MODEL.simulate(np.zeros(n), CAMERA_DT, initial_state=state)
+    eta += np.random.default_rng(2).normal(0.0, 1e-4, n)
+    for k in range(n if silent_after is None else silent_after):
+        monitor.add(end_ns + int(k * CAMERA_DT * 1e9), float(eta[k]))
+
+
+def test_active_settling_is_on_by_default_in_simulation_only_and_needs_the_camera() -> None:
+    assert enabled(SettleRule(), simulated=True, has_camera=True)
+    assert not enabled(SettleRule(), simulated=False, has_camera=True)
+    assert enabled(SettleRule(active=True), simulated=False, has_camera=True)
+    assert not enabled(SettleRule(active=False), simulated=True, has_camera=True)
+    assert not enabled(SettleRule(mode="model"), simulated=True, has_camera=True)
+    assert not enabled(SettleRule(), simulated=True, has_camera=False)
+
+
+def test_frames_on_the_grid_mark_the_gaps() -> None:
+    start = 1_000_000_000
+    times = [start + int(k * CAMERA_DT * 1e9) for k in (0, 1, 2, 6, 7)]
+    grid = frames_on_grid(times, [0.0, 1.0, 2.0, 6.0, 7.0], start, CAMERA_DT)
+    assert len(grid) == 8
+    np.testing.assert_allclose(grid[[0, 1, 2, 6, 7]], [0.0, 1.0, 2.0, 6.0, 7.0], atol=1e-6)
+    assert np.isnan(grid[4])
+    assert frames_on_grid([], [], start, CAMERA_DT).size == 0
+
+
+async def test_a_trusted_estimate_runs_a_damping_move_back_to_the_pose() -> None:
+    monitor, robot = SettleMonitor(), FakeRobot()
+    _state_after_fast_move()
+    end = time.monotonic_ns() - int(0.3e9)
+    _sloshing_frames(monitor, end, 0.3)
+    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                    robot=robot, pose=HOME, last_motion_end_ns=end,
+                                    lead_s=LEAD_S)
+    assert outcome.damped, outcome.reason
+    assert robot.runs == ["damping"] and outcome.move_s > 0
+    assert robot.position.distance_to(HOME) < 1e-9  # back where it started
+
+
+async def test_when_the_camera_goes_silent_the_scheduler_falls_back_to_waiting() -> None:
+    monitor, robot = SettleMonitor(), FakeRobot()
+    _state_after_fast_move()
+    end = time.monotonic_ns() - int(0.3e9)
+    _sloshing_frames(monitor, end, 0.3, silent_after=8)
+    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                    robot=robot, pose=HOME, last_motion_end_ns=end,
+                                    lead_s=LEAD_S)
+    assert not outcome.damped and "camera silent" in outcome.reason
+    assert robot.runs == []
+
+
+async def test_frames_the_model_cannot_explain_fall_back_to_waiting() -> None:
+    monitor, robot = SettleMonitor(), FakeRobot()
+    end = time.monotonic_ns() - int(0.3e9)
+    for k in range(54):
+        monitor.add(end + int(k * CAMERA_DT * 1e9), 0.003 * (-1) ** (k // 3))
+    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                    robot=robot, pose=HOME, last_motion_end_ns=end,
+                                    lead_s=LEAD_S)
+    assert not outcome.damped and "poor estimate" in outcome.reason
+    assert robot.runs == []
+
+
+def test_the_simulated_daemon_damps_between_trials_and_still_confirms_the_settle(
+        tmp_path) -> None:
+    """Two back-to-back 0.6 m time-optimal moves (with alternate, the second runs back) on the
+    twin: before the second, the daemon runs the damping decision from the camera's frames and
+    records it; the camera wait still decides when the trial starts."""
+    from plans.campaign import CampaignPolicy
+    from tests.daemon_helpers import item_states, running, wait_for
+
+    recipe = plan(OCPProblem(goal="time", distance=0.6, eta_max=0.005, settle=0.0))
+    recipe = recipe.model_copy(update={"settle_s": 0.3})
+    policy = CampaignPolicy(alternate=True, settle=SettleRule(mode="camera", threshold_m=0.001,
+                                                              hold_s=0.2, timeout_s=30.0))
+    with running(tmp_path) as (daemon, client):
+        ids = client.add(recipes=[recipe.model_copy(update={"name": "fast-a"}),
+                                  recipe.model_copy(update={"name": "fast-b"})],
+                         name="active", policy=policy)["item_ids"]
+        wait_for(lambda: set(item_states(client, ids)) <= {"done", "failed", "aborted"}, 180,
+                 "the campaign", daemon)
+        details = [client.call("queue.get", {"id": i}) for i in ids]
+    assert [d["item"]["state"] for d in details] == ["done", "done"]
+    second = details[1]["results"][-1]["details"]
+    assert "active_settling" in second, second
+    decision = second["active_settling"]
+    assert decision["reason"].startswith(("damp", "wait")), decision
+    assert second["settle"]["mode"] == "camera"  # the camera confirms either way
