@@ -62,3 +62,19 @@ def test_the_demo_writes_its_campaigns_report(tmp_path: Path) -> None:
     assert len(re.findall(r'<section class="trial"', path.read_text())) == 2
     assert night.files[0].name in path.read_text()
     assert daemon_environment(tmp_path)["LABD_REPORT__ON_CAMPAIGN_END"] == "false"
+
+
+@pytest.mark.slow
+def test_the_daemon_writes_the_report_when_the_campaign_ends(tmp_path: Path) -> None:
+    from tests.daemon_helpers import QUICK_POLICY, item_states, quick_recipe, running, wait_for
+
+    with running(tmp_path, LABD_REPORT__ON_CAMPAIGN_END="true") as (daemon, client):
+        added = client.add(recipes=[quick_recipe("h1"), quick_recipe("h2")], name="hooked",
+                           policy=QUICK_POLICY)
+        client.call("queue.start")
+        wait_for(lambda: set(item_states(client, added["item_ids"])) <= {"done", "failed"},
+                 120, "the campaign", daemon)
+        path = daemon.data_dir / "hooked" / f"report-{added['campaign_id']}.html"
+        wait_for(path.exists, 120, "the end-of-campaign report", daemon)
+    assert len(re.findall(r'<section class="trial"', path.read_text())) == 2
+    assert '"report.written"' in (tmp_path / "daemon.log").read_text()

@@ -288,7 +288,9 @@ class Page:
 _CAPTIONS = {
     "eta": "Measured η (dots) against every model's prediction; dashed: the recipe's η limit; "
            "shaded: the settle window after the motion.",
-    "motion": "Commanded and fed-back position, velocity and acceleration along the flask axis.",
+    "motion": "Commanded and fed-back position, velocity and acceleration along the flask axis "
+              "(fed back: the actual pose on the axis, on the 4 ms grid, derivatives smoothed "
+              "over 20 ms).",
     "camera": "The camera frame at the peak of |η|, with the fitted surface line.",
 }
 

@@ -175,9 +175,17 @@ def _xyz(message: dict[str, Any]) -> FloatArray:
     return np.array([pose["x_mm"], pose["y_mm"], pose["z_mm"]], dtype=float) / 1e3
 
 
+FEEDBACK_DT_S = 0.004
+"""The grid the fed-back position is put on before it is differentiated (the controller cycle)."""
+SMOOTHING_SAMPLES = 5
+"""Moving-average width (samples, 20 ms) applied to each derivative: read-backs arrive a few to a
+cycle, and a plain difference of their stamps turns that into spikes of tens of m/s²."""
+
+
 def _feedback_motion(setpoints: list[tuple[int, dict[str, Any]]],
                      feedback: list[tuple[int, dict[str, Any]]], t0_ns: int) -> dict[str, Series]:
-    """The fed-back s, v, a: the actual pose projected on the motion axis, then differentiated.
+    """The fed-back s, v, a: the actual pose projected on the motion axis, put on the 4 ms grid,
+    then differentiated and smoothed over 20 ms.
 
     The axis is read off the commanded poses themselves (start + s·axis), so no config is
     needed; a trial that never moved has no axis and no fed-back motion."""
@@ -192,13 +200,24 @@ def _feedback_motion(setpoints: list[tuple[int, dict[str, Any]]],
     axis /= np.linalg.norm(axis)
     t = (np.array([ts for ts, _ in feedback], dtype=np.int64) - t0_ns) / 1e9
     actual = s[0] + (np.array([_xyz(m) for _, m in feedback]) - positions[0]) @ axis
-    unique = np.concatenate([[True], np.diff(t) > 0])  # differentiate over distinct instants
+    unique = np.concatenate([[True], np.diff(t) > 0])  # one value per instant
     t, actual = t[unique], actual[unique]
     if len(t) < 3:
         return {}
-    velocity = np.gradient(actual, t)
-    return {"s": Series(t, actual), "v": Series(t, velocity),
-            "a": Series(t, np.gradient(velocity, t))}
+    grid = t[0] + FEEDBACK_DT_S * np.arange(int((t[-1] - t[0]) / FEEDBACK_DT_S + 1e-9) + 1)
+    position = np.interp(grid, t, actual)
+    velocity = _smoothed(np.gradient(position, FEEDBACK_DT_S))
+    acceleration = _smoothed(np.gradient(velocity, FEEDBACK_DT_S))
+    return {"s": Series(grid, position), "v": Series(grid, velocity),
+            "a": Series(grid, acceleration)}
+
+
+def _smoothed(values: FloatArray) -> FloatArray:
+    if len(values) < SMOOTHING_SAMPLES:
+        return values
+    kernel = np.ones(SMOOTHING_SAMPLES) / SMOOTHING_SAMPLES
+    padded = np.pad(values, SMOOTHING_SAMPLES // 2, mode="edge")
+    return np.convolve(padded, kernel, mode="valid")
 
 
 PEAK_SEARCH_NS = 100_000_000
