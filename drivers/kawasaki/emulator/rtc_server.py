@@ -4,8 +4,9 @@ One client at a time on loopback TCP (a new connection replaces the old one). Th
 answers JSON requests and queues compensation samples; the tick thread also takes whatever has
 arrived before each tick (`receive_pending()`), as a real controller reads the wire in its own
 cycle, so a sample that has arrived is in the FIFO however late the reader thread is scheduled.
-The tick thread calls `publish()` with the cyclic state after every tick. Every sample received is
-recorded with its arrival time, so tests can prove what was (and was not) sent.
+The tick thread calls `publish()` with the cyclic state after every tick. The last two minutes of
+samples received are recorded with their arrival times, so tests can prove what was (and was not)
+sent.
 """
 
 from __future__ import annotations
@@ -72,6 +73,12 @@ def state_frame(state: CyclicState, kind: int = CyclicKind.LEGACY) -> StateFrame
                       state.xyzoat_ref if with_pose else NO_POSE, panel)
 
 
+# Two minutes of samples at 4 ms: longer than any test's trial, and bounded, so that an emulator
+# serving a simulated night does not hold every sample it was ever sent (the soak benchmark saw
+# the daemon's memory climb with an unbounded log).
+RECEIVED_LOG_SAMPLES = 30_000
+
+
 class RtcServer(Listener):
     def __init__(self, model: ControllerModel, host: str = "127.0.0.1", port: int = 0,
                  clock: Callable[[], int] = time.monotonic_ns) -> None:
@@ -85,7 +92,7 @@ class RtcServer(Listener):
         # (and recorded) before the drop, or discarded with the dropped connection; reading under
         # it keeps the two readers (reader thread, tick thread) from reordering the byte stream
         self._receive_lock = threading.Lock()
-        self.received: deque[ReceivedSample] = deque(maxlen=200_000)
+        self.received: deque[ReceivedSample] = deque(maxlen=RECEIVED_LOG_SAMPLES)
         self.link_drops: list[int] = []  # monotonic ns of every injected drop
         self.cyclic_kind = int(CyclicKind.LEGACY)  # per connection, the library's default
 
