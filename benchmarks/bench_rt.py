@@ -179,7 +179,7 @@ def platform_jitter(seconds: float) -> TimingStats:
                 deadline += (behind // period) * period
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    return TimingStats.from_cycles(np.array(starts), np.array(deadlines), DT, missed)
+    return TimingStats.from_cycles(np.array(starts), np.array(deadlines), missed)
 
 
 def report(name: str, stats: TimingStats, underruns: int | None,

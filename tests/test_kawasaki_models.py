@@ -133,10 +133,22 @@ def test_timing_stats_of_a_known_schedule() -> None:
     deadlines = np.arange(101, dtype=np.int64) * period
     starts = deadlines.copy()
     starts[50] += 1_000_000  # one cycle 1 ms late: two intervals off by 1 ms
-    stats = TimingStats.from_cycles(starts, deadlines, 0.004, missed_cycles=0)
+    stats = TimingStats.from_cycles(starts, deadlines, missed_cycles=0)
     assert stats.period_error_max == pytest.approx(0.001)
     assert stats.period_error_p50 == 0.0 and stats.lateness_max == pytest.approx(0.001)
     assert stats.cycles == 101
+
+
+def test_a_deadline_moved_on_purpose_is_not_jitter() -> None:
+    period, nudge = 4_000_000, 500_000  # the streamer's FIFO nudge is period / 8
+    intervals = np.full(100, period, dtype=np.int64)
+    intervals[::10] += nudge
+    intervals[5::10] -= nudge
+    deadlines = np.concatenate([[0], np.cumsum(intervals)])
+    starts = deadlines + 20_000  # every cycle 20 µs after its deadline: a steady loop
+    stats = TimingStats.from_cycles(starts, deadlines, missed_cycles=0)
+    assert stats.period_error_max == 0.0
+    assert stats.lateness_p99 == pytest.approx(20e-6)
 
 
 def test_stream_layer_recipe_check_is_independent_and_names_the_limit() -> None:

@@ -212,8 +212,7 @@ class Streamer:
             fault=fault, samples_sent=len(r.send_times),
             send_times_ns=np.array(r.send_times, dtype=np.int64),
             seqs=np.array(r.seqs, dtype=np.int64),
-            timing=TimingStats.from_cycles(np.array(r.starts), np.array(r.deadlines),
-                                           self.plan.dt, r.missed),
+            timing=TimingStats.from_cycles(np.array(r.starts), np.array(r.deadlines), r.missed),
             max_buffer_length=r.max_length)
 
     def _enter_realtime(self) -> tuple[int, os.sched_param] | None:

@@ -10,7 +10,10 @@ from numpy.typing import NDArray
 
 @dataclass(frozen=True)
 class TimingStats:
-    """All times in s. Period error is (interval between cycle starts) − period."""
+    """All times in s. Period error is (interval between two cycle starts) − (interval scheduled
+    between their deadlines). The schedule is the period, plus a FIFO nudge or skipped slots when
+    the streamer moved a deadline on purpose, so only the loop's own timing error counts as jitter
+    (a nudge of period/8 otherwise reads as 0.5 ms of jitter)."""
 
     cycles: int
     period_error_p50: float  # of |error|
@@ -23,12 +26,13 @@ class TimingStats:
 
     @classmethod
     def from_cycles(cls, starts_ns: NDArray[np.int64], deadlines_ns: NDArray[np.int64],
-                    period: float, missed_cycles: int) -> TimingStats:
+                    missed_cycles: int) -> TimingStats:
         starts = np.asarray(starts_ns, dtype=np.int64)
+        deadlines = np.asarray(deadlines_ns, dtype=np.int64)
         if starts.size < 2:
             return cls(int(starts.size), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, missed_cycles)
-        error = np.abs(np.diff(starts) / 1e9 - period)
-        late = (starts - np.asarray(deadlines_ns, dtype=np.int64)) / 1e9
+        error = np.abs(np.diff(starts) - np.diff(deadlines)) / 1e9
+        late = (starts - deadlines) / 1e9
         return cls(cycles=int(starts.size),
                    period_error_p50=float(np.percentile(error, 50)),
                    period_error_p99=float(np.percentile(error, 99)),
