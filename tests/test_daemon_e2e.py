@@ -93,11 +93,18 @@ def test_a_campaign_completes_and_every_file_reads_back(tmp_path: Path) -> None:
         # One feedback per cycle and one sample per cycle, then the FIFO drains.
         assert len(trial["messages"][ROBOT_FEEDBACK]) >= n
 
-        # Frames at 180 fps over the motion, RTC STOP (MC HOLD, 0.2 s, MC KILL) and the tail,
-        # give or take start-up and drops.
+        # The camera ran at 180 fps over the motion, RTC STOP (MC HOLD, 0.2 s, MC KILL) and the
+        # tail, give or take start-up. A frame the simulated camera could not render in time on
+        # a busy host (a gap in frame ids) is counted as a drop, never lost silently; how many
+        # there are depends on the host, so the file is held to its account, not to a rate.
         image_times = np.array(trial["messages"][CAMERA_IMAGE])
+        frame_ids = np.array([m["frame_id"] for _, m in trial["messages"][SLOSH_ETA]])
+        assert image_times.size == frame_ids.size and np.all(np.diff(frame_ids) > 0)
+        produced = int(frame_ids[-1] - frame_ids[0] + 1)
         expected = 180 * (recipe.duration + EmulatorConfig().hold_before_kill + recipe.settle_s)
-        assert 0.6 * expected <= image_times.size <= 1.2 * expected
+        assert 0.8 * expected <= produced <= 1.2 * expected
+        assert result["frame_drops"] >= produced - frame_ids.size
+        assert frame_ids.size >= 0.25 * expected
         assert np.median(np.diff(image_times)) / 1e9 == pytest.approx(1 / 180, rel=0.05)
         _, first = trial["images"][0]
         assert (first.encoding, first.width, first.height) == ("mono8", 640, 400)
