@@ -55,8 +55,9 @@ def serve_emulator(pipe: Connection) -> None:
             pipe.send(emulator.model.underruns)
 
 
-def back_and_forth(seconds: float, stroke: float = 0.1, move: float = 1.5) -> Recipe:
-    """Cycloidal strokes forward and back, rest to rest, filling `seconds`."""
+def back_and_forth(seconds: float, stroke: float = 0.1, move: float = 1.5,
+                   name: str = "bench") -> Recipe:
+    """Cycloidal strokes (m) forward and back, rest to rest, filling `seconds` (at least one)."""
     n = round(move / DT)
     tau = np.arange(n + 1) / n
     w = 2 * np.pi
@@ -64,7 +65,7 @@ def back_and_forth(seconds: float, stroke: float = 0.1, move: float = 1.5) -> Re
     v1 = stroke / move * (1 - np.cos(w * tau))
     a1 = stroke / move**2 * w * np.sin(w * tau)
     s, v, a = [np.zeros(1)], [np.zeros(1)], [np.zeros(1)]
-    for k in range(int(seconds // move)):
+    for k in range(max(1, int(seconds // move))):
         sign = 1.0 if k % 2 == 0 else -1.0
         base = 0.0 if k % 2 == 0 else stroke
         s.append(base + sign * s1[1:])
@@ -72,7 +73,7 @@ def back_and_forth(seconds: float, stroke: float = 0.1, move: float = 1.5) -> Re
         a.append(sign * a1[1:])
     s_all, v_all, a_all = (np.concatenate(x) for x in (s, v, a))
     v_all[-1] = a_all[-1] = 0.0
-    return Recipe.from_arrays(f"bench-{seconds:.0f}s", s_all, v_all, a_all, dt=DT)
+    return Recipe.from_arrays(f"{name}-{seconds:.0f}s", s_all, v_all, a_all, dt=DT)
 
 
 class VisionAndRecordingLoad:

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
 import numpy as np
+from bench_rt import DT, back_and_forth
 
 from drivers.kawasaki.emulator_client import EmulatorKrnx
 from drivers.kawasaki.krnx import KrnxApi, RtcInfo
@@ -43,8 +44,6 @@ from drivers.kawasaki.rt_process import ProcessKrnx
 from drivers.kawasaki.streamer import Feedback, StreamStatus
 from drivers.kawasaki.streaming import streaming_for
 from plans.recipe import Recipe
-
-DT = 0.004
 
 
 def serve_emulator(pipe: Connection) -> None:
@@ -70,26 +69,6 @@ def serve_emulator(pipe: Connection) -> None:
                 pipe.send(None)
             elif request == "report":
                 pipe.send((dict(applied), emulator.model.underruns, emulator.model.error_code))
-
-
-def back_and_forth(seconds: float, stroke: float = 0.1, move: float = 1.5) -> Recipe:
-    """Cycloidal strokes forward and back, rest to rest, filling `seconds`."""
-    n = round(move / DT)
-    tau = np.arange(n + 1) / n
-    w = 2 * np.pi
-    s1 = stroke * (tau - np.sin(w * tau) / w)
-    v1 = stroke / move * (1 - np.cos(w * tau))
-    a1 = stroke / move**2 * w * np.sin(w * tau)
-    s, v, a = [np.zeros(1)], [np.zeros(1)], [np.zeros(1)]
-    for k in range(max(1, int(seconds // move))):
-        sign = 1.0 if k % 2 == 0 else -1.0
-        base = 0.0 if k % 2 == 0 else stroke
-        s.append(base + sign * s1[1:])
-        v.append(sign * v1[1:])
-        a.append(sign * a1[1:])
-    s_all, v_all, a_all = (np.concatenate(x) for x in (s, v, a))
-    v_all[-1] = a_all[-1] = 0.0
-    return Recipe.from_arrays(f"depth-{seconds:.0f}s", s_all, v_all, a_all, dt=DT)
 
 
 @dataclass
@@ -188,7 +167,7 @@ def main() -> int:
             krnx = ProcessKrnx(functools.partial(EmulatorKrnx, host, port))
             where = "RT process"
         krnx.open()
-        recipe = back_and_forth(args.seconds)
+        recipe = back_and_forth(args.seconds, name="depth")
         print(f"{recipe.n_samples} samples ({recipe.duration:.0f} s) per depth, {where},"
               " emulator in its own process", flush=True)
         runs = [run_depth(krnx, parent, recipe, depth, args.stall_ms, args.stall_every)
