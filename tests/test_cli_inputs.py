@@ -58,6 +58,44 @@ def test_config_check_passes_a_loopback_config(tmp_path: Path,
     assert "valid" in capsys.readouterr().out
 
 
+SHIPPED_CLIENT_CONFIG = Path(__file__).resolve().parents[1] / "systemd" / "labd-client.toml"
+
+
+def test_config_check_client_passes_the_shipped_client_config_once_its_keys_exist(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run("keys", "generate", "server", "--dir", str(tmp_path)) == 0
+    assert run("keys", "generate", "alice", "--dir", str(tmp_path)) == 0
+    config = tmp_path / "client.toml"
+    config.write_text(SHIPPED_CLIENT_CONFIG.read_text()
+                      .replace("~/.config/labd/server.key", str(tmp_path / "server.key"))
+                      .replace("~/.config/labd/alice.key_secret",
+                               str(tmp_path / "alice.key_secret")))
+    capsys.readouterr()
+    assert run("config", "check", "--client", str(config)) == 0
+    assert "valid" in capsys.readouterr().out
+    # as a daemon's config it is still refused: it binds a host name without api.curve
+    assert run("config", "check", str(config)) == 2
+
+
+def test_config_check_client_names_a_missing_key_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "client.toml"
+    config.write_text(SHIPPED_CLIENT_CONFIG.read_text().replace(
+        "~/.config/labd/server.key", str(tmp_path / "nowhere.key")))
+    assert run("config", "check", "--client", str(config)) == 2
+    err = capsys.readouterr().err
+    assert "a client could not connect with it" in err and str(tmp_path / "nowhere.key") in err
+
+
+def test_config_check_client_needs_curve_keys_for_a_remote_daemon(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "client.toml"
+    config.write_text('[api]\nendpoint = "tcp://labpc.example:5555"\n')
+    assert run("config", "check", "--client", str(config)) == 2
+    err = capsys.readouterr().err
+    assert "tcp://labpc.example:5555" in err and "api.curve_client" in err
+
+
 def test_one_key_of_a_table_keeps_the_others_from_the_environment(
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setenv("LABD_TANK__LENGTH", "0.07")  # the README's own example

@@ -15,7 +15,7 @@ import zmq
 import zmq.asyncio
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from labd.api.curve import CurveClientConfig, CurveConfig, CurveGuard
+from labd.api.curve import CurveClientConfig, CurveConfig, CurveGuard, load_client_keys
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5555"
 DEFAULT_EVENTS_ENDPOINT = "tcp://127.0.0.1:5556"
@@ -81,6 +81,19 @@ def check_binds(config: ApiConfig) -> None:
     if config.curve is None:
         for endpoint in (config.endpoint, config.events_endpoint):
             require_local(endpoint)
+
+
+def check_client(config: ApiConfig) -> None:
+    """The client's side of the bind rule, for `labd config check --client`: a daemon serves a
+    non-loopback endpoint only over CURVE, so a client of one needs `api.curve_client`, and the
+    key files it names must load (ValueError naming the file otherwise)."""
+    if config.curve_client is None:
+        for endpoint in (config.endpoint, config.events_endpoint):
+            if not is_local(endpoint):
+                raise InsecureBindError(
+                    f"{endpoint} is not loopback, so the daemon serves it only over CURVE: set "
+                    "api.curve_client.server_key and secret_key (see `labd keys generate`)")
+    load_client_keys(config.curve_client)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from labd.api.sockets import InsecureBindError, check_binds
+from labd.api.sockets import check_binds, check_client
 from labd.config import load_settings
 
 
@@ -21,6 +21,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     show.set_defaults(handler=show_command)
     check = sub.add_parser("check", help="validate a config file")
     check.add_argument("file", type=Path)
+    check.add_argument("--client", action="store_true",
+                       help="check a client's config (labd status, watch, submit … on a "
+                            "workstation): CURVE client keys for a non-loopback daemon")
     check.set_defaults(handler=check_command)
 
 
@@ -36,12 +39,18 @@ def show_command(args: argparse.Namespace) -> int:
 
 
 def check_command(args: argparse.Namespace) -> int:
-    """Valid means `labd run` would accept it: the same validation and the same bind rule."""
+    """Valid means `labd run` would accept it (the same validation and the same bind rule), or,
+    with --client, that a client could connect with it."""
     settings = load_settings(args.file)
     try:
-        check_binds(settings.api)
-    except InsecureBindError as exc:
-        print(f"labd: {args.file}: labd run would refuse it: {exc}", file=sys.stderr)
+        if args.client:
+            check_client(settings.api)
+        else:
+            check_binds(settings.api)
+    except ValueError as exc:  # InsecureBindError, or a client key file that does not load
+        verdict = "a client could not connect with it" if args.client else \
+            "labd run would refuse it"
+        print(f"labd: {args.file}: {verdict}: {exc}", file=sys.stderr)
         return 2
     print(f"{args.file}: valid")
     return 0
