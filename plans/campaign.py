@@ -110,14 +110,25 @@ def load_campaign(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Campaign
     """Read a campaign TOML; recipe paths are relative to the TOML file's folder. Raises
     InputFileError naming the file (the TOML or the recipe) and the line or key."""
     path = Path(path)
+    spec = _read_campaign_file(path)
+    recipes = [Recipe.load(path.parent / entry.recipe, limits=limits) for entry in spec.trial]
+    return Campaign(name=spec.name, policy=spec.policy, recipes=recipes)
+
+
+def campaign_recipe_paths(path: str | Path) -> list[Path]:
+    """The recipe files a campaign TOML names, in trial order, unread: for checking each one on
+    its own (`labd validate`). Raises InputFileError for the TOML itself."""
+    path = Path(path)
+    return [path.parent / entry.recipe for entry in _read_campaign_file(path).trial]
+
+
+def _read_campaign_file(path: Path) -> _CampaignFile:
     with path.open("rb") as f:
         try:
             document = tomllib.load(f)
         except tomllib.TOMLDecodeError as exc:
             raise InputFileError(path, f"not valid TOML: {exc}") from None
     try:
-        spec = _CampaignFile.model_validate(document)
+        return _CampaignFile.model_validate(document)
     except ValidationError as exc:
         raise InputFileError(path, describe(exc)) from None
-    recipes = [Recipe.load(path.parent / entry.recipe, limits=limits) for entry in spec.trial]
-    return Campaign(name=spec.name, policy=spec.policy, recipes=recipes)

@@ -353,13 +353,18 @@ def test_validate_checks_each_trial_of_a_campaign(tmp_path: Path,
     recipe("calm").save(tmp_path / "calm.json")
     # Built with the motion limits lifted: 0.6 m in 0.5 s is far over a_max.
     cycloidal(0.6, 0.5, name="fast", limits=relaxed(DEFAULT_LIMITS)).save(tmp_path / "fast.json")
-    (tmp_path / "c.toml").write_text('name = "c"\n[[trial]]\nrecipe = "calm.json"\n'
-                                     '[[trial]]\nrecipe = "fast.json"\n')
+    (tmp_path / "c.toml").write_text('name = "c"\n[[trial]]\nrecipe = "fast.json"\n'
+                                     '[[trial]]\nrecipe = "calm.json"\n'
+                                     '[[trial]]\nrecipe = "missing.json"\n')
     code, out, _ = run(capsys, "validate", str(tmp_path / "c.toml"), "--json")
     assert code == ExitCode.FAILED
-    [report] = json.loads(out)  # a campaign loads whole or not at all: the bad file is named
-    assert not report["valid"] and report["file"] == str((tmp_path / "fast.json").resolve())
-    assert "a_max" in report["errors"][0]["msg"]
+    # every trial is checked, each file named: the first bad one does not hide the rest
+    fast, calm, missing = json.loads(out)
+    assert (fast["trial"], calm["trial"], missing["trial"]) == (0, 1, 2)
+    assert not fast["valid"] and fast["file"] == str((tmp_path / "fast.json").resolve())
+    assert "a_max" in fast["errors"][0]["msg"]
+    assert calm["valid"] and calm["name"] == "calm"
+    assert not missing["valid"] and missing["file"] == str((tmp_path / "missing.json").resolve())
 
     (tmp_path / "c.toml").write_text('name = "c"\n[[trial]]\nrecipe = "calm.json"\n')
     reports = run_json(capsys, "validate", str(tmp_path / "c.toml"))

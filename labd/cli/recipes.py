@@ -20,8 +20,7 @@ from labd.cli.client import print_json
 from labd.cli.exits import EPILOG, ExitCode
 from labd.config import load_settings
 from labd.scheduler.placement import Workspace
-from plans.campaign import load_campaign
-from plans.errors import InputFileError
+from plans.campaign import campaign_recipe_paths, load_campaign
 from plans.recipe import Limits, Recipe
 
 
@@ -62,23 +61,29 @@ def _read_json(path: Path) -> Any:
 
 
 def file_reports(path: Path, limits: Limits, workspace: Workspace) -> list[dict[str, Any]]:
-    """recipe.validate's result for a recipe file, or for each trial of a campaign TOML."""
+    """recipe.validate's result for a recipe file, or for each trial of a campaign TOML: every
+    trial is checked, so one bad recipe does not hide the next."""
     if path.suffix != ".toml":
         return [{"file": str(path.resolve()),
                  **recipe_report(_read_json(path), limits, workspace)}]
-    try:
-        campaign = load_campaign(path, limits=limits)
-    except InputFileError as exc:
-        if exc.path == path:
-            raise  # the campaign file itself is unreadable: bad input, not an invalid trial
-        return [{"file": str(exc.path.resolve()), "valid": False,
-                 "errors": [{"loc": "recipe", "msg": exc.problem, "type": "recipe_file"}]}]
-    except ValidationError as exc:
-        return [{"file": str(path.resolve()), "valid": False,
-                 "errors": error_list(exc, prefix=("campaign",))}]
-    return [{"file": str(path.resolve()), "trial": index,
-             **recipe_report(recipe.model_dump(mode="json", by_alias=True), limits, workspace)}
-            for index, recipe in enumerate(campaign.recipes)]
+    reports = []
+    for index, recipe_path in enumerate(campaign_recipe_paths(path)):
+        where = {"file": str(recipe_path.resolve()), "trial": index}
+        try:
+            document = _read_json(recipe_path)
+        except (OSError, ValueError) as exc:
+            problem = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            reports.append({**where, "valid": False,
+                            "errors": [{"loc": "recipe", "msg": problem, "type": "recipe_file"}]})
+            continue
+        reports.append({**where, **recipe_report(document, limits, workspace)})
+    if all(report["valid"] for report in reports):
+        try:  # what only the whole campaign can break (the trial count)
+            load_campaign(path, limits=limits)
+        except ValidationError as exc:
+            reports.append({"file": str(path.resolve()), "valid": False,
+                            "errors": error_list(exc, prefix=("campaign",))})
+    return reports
 
 
 def validate_command(args: argparse.Namespace) -> int:
