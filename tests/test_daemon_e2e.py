@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import signal
 import sqlite3
-import time
 from pathlib import Path
 
 import numpy as np
@@ -148,12 +147,11 @@ def test_the_queue_survives_a_restart(tmp_path: Path) -> None:
 def test_kill_9_mid_trial_loses_nothing(tmp_path: Path) -> None:
     first = quick_recipe("short")
     long = quick_recipe("long", distance=0.3, duration=3.0, settle_s=0.5)
-    with running(tmp_path) as (daemon, client):
+    with (running(tmp_path) as (daemon, client),
+          Subscriber(daemon.events_endpoint, ["trial.progress"]) as events):
         ids = client.add(recipes=[first, long], name="crash", policy=QUICK_POLICY)["item_ids"]
         wait_for(lambda: item_states(client, ids)[0] == "done", 90, "the first trial", daemon)
-        campaign_dir = daemon.data_dir / "crash"
-        wait_for(lambda: list(campaign_dir.glob("*long.mcap.part")), 60, "the long trial", daemon)
-        time.sleep(1.0)  # well into its motion
+        wait_for_motion(events, ids[1], 0.3, 60, daemon)
         daemon.signal(signal.SIGKILL)
         daemon.wait()
     parts = list((daemon.data_dir / "crash").glob("*.mcap.part"))

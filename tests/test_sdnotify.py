@@ -39,16 +39,10 @@ async def test_watchdog_pings_at_half_the_interval(notify_socket) -> None:
     notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000"})
     assert notifier.watchdog_interval_s == pytest.approx(0.05)
     task = asyncio.create_task(notifier.watchdog())
-    await asyncio.sleep(0.18)
+    sock.settimeout(5.0)
+    pings = [await asyncio.to_thread(sock.recv, 4096) for _ in range(3)]
     task.cancel()
-    sock.setblocking(False)
-    pings = []
-    while True:
-        try:
-            pings.append(sock.recv(4096))
-        except BlockingIOError:
-            break
-    assert len(pings) >= 2 and all(p == b"WATCHDOG=1" for p in pings)
+    assert pings == [b"WATCHDOG=1"] * 3
 
 
 async def test_a_blocked_event_loop_stops_pinging(notify_socket) -> None:
