@@ -10,12 +10,13 @@ from __future__ import annotations
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Self
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
 from plans.errors import InputFileError, describe
+from plans.learnspec import LearnSpec
 from plans.recipe import DEFAULT_LIMITS, Limits, Recipe
 
 _CAMPAIGN_NAME = re.compile(r"[A-Za-z0-9._-]*[A-Za-z0-9][A-Za-z0-9._-]*")
@@ -75,20 +76,65 @@ class CampaignPolicy(BaseModel):
         description="mirror a trial that would leave the workspace, so the arm shuttles in place")
     settle: SettleRule = SettleRule()
     retry: RetryPolicy = RetryPolicy()
+    learn: LearnSpec | None = Field(
+        default=None, description="learning across trials: the campaign repeats one motion, "
+        "planned by the daemon and re-planned after each trial from the measured η "
+        "(`plans.ilc`); its trials are the budget `learn.trials`")
+
+    @model_validator(mode="after")
+    def _fit_for_learning(self) -> Self:
+        learn = self.learn
+        if learn is None:
+            return self
+        if self.repeat != 1:
+            raise ValueError("policy.repeat must be 1 with policy.learn: the trial budget is "
+                             "learn.trials")
+        # Liquid still moving when a trial starts adds up to the threshold to its measured
+        # peak, at a random phase: above half the band, no correction can land in it.
+        most = learn.band * learn.eta_max / 2
+        if self.settle.threshold_m > most:
+            raise ValueError(
+                f"policy.settle.threshold_m = {self.settle.threshold_m:g} m must be at most "
+                f"{most:g} m with policy.learn (half its band, learn.band × learn.eta_max / 2): "
+                "the liquid left moving at a trial's start shifts its measured peak by as much")
+        return self
 
 
 class Campaign(BaseModel):
-    """A named, ordered list of validated recipes and the policy to run them with."""
+    """A named, ordered list of validated recipes and the policy to run them with.
+
+    A learning campaign (`policy.learn`) carries no recipe when submitted: the daemon plans its
+    first trial on the station's model, and the journal keeps that plan as its one recipe.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     name: CampaignName
     policy: CampaignPolicy = CampaignPolicy()
-    recipes: list[Recipe] = Field(min_length=1, max_length=10_000)
+    recipes: list[Recipe] = Field(default_factory=list, max_length=10_000)
+
+    @model_validator(mode="after")
+    def _recipes_fit_the_policy(self) -> Self:
+        if self.policy.learn is None and not self.recipes:
+            raise ValueError("recipes: give at least one recipe (or policy.learn, whose motion "
+                             "the daemon plans)")
+        if self.policy.learn is not None and len(self.recipes) > 1:
+            raise ValueError(f"recipes: a learning campaign repeats one motion, got "
+                             f"{len(self.recipes)} recipes")
+        return self
+
+    @property
+    def n_trials(self) -> int:
+        """Queue items the campaign makes: the recipes × repeat, or the learning budget."""
+        learn = self.policy.learn
+        return learn.trials if learn is not None else len(self.recipes) * self.policy.repeat
 
     def trials(self) -> list[Recipe]:
-        """Every trial in run order: the recipe list `repeat` times. Mirroring is decided by the
-        scheduler, which knows where the arm is."""
+        """Every trial in run order: the recipe list `repeat` times (a learning campaign: its
+        first plan for every trial of the budget, each re-planned before it runs). Mirroring is
+        decided by the scheduler, which knows where the arm is."""
+        if self.policy.learn is not None:
+            return self.recipes * self.n_trials
         return [recipe for _ in range(self.policy.repeat) for recipe in self.recipes]
 
 
@@ -103,7 +149,7 @@ class _CampaignFile(BaseModel):
 
     name: CampaignName
     policy: CampaignPolicy = CampaignPolicy()
-    trial: list[_TrialEntry] = Field(min_length=1)
+    trial: list[_TrialEntry] = Field(default_factory=list)
 
 
 def load_campaign(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> Campaign:
@@ -129,6 +175,13 @@ def _read_campaign_file(path: Path) -> _CampaignFile:
         except tomllib.TOMLDecodeError as exc:
             raise InputFileError(path, f"not valid TOML: {exc}") from None
     try:
-        return _CampaignFile.model_validate(document)
+        spec = _CampaignFile.model_validate(document)
     except ValidationError as exc:
         raise InputFileError(path, describe(exc)) from None
+    if not spec.trial and spec.policy.learn is None:
+        raise InputFileError(path, "trial: give at least one [[trial]] (or policy.learn, whose "
+                                   "motion the daemon plans)")
+    if spec.trial and spec.policy.learn is not None:
+        raise InputFileError(path, "trial: a learning campaign (policy.learn) takes no [[trial]]: "
+                                   "the daemon plans its motion")
+    return spec

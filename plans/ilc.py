@@ -28,13 +28,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Self
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy.optimize import least_squares
 
+from plans.learnspec import LearnSpec
 from plans.models import MSDModel
 from plans.models.kernel import Scalings, simulate_scaled
 from plans.models.scaled import ScaledMSDModel
@@ -55,41 +54,6 @@ MAX_DELAY_S = 0.1
 """The longest delay (s) the fit may find."""
 
 
-class LearnSpec(BaseModel):
-    """The campaign option `learn = {...}`: what to learn, for which limit, with how many trials.
-
-    `band` is the accepted fraction below eta_max: the loop has converged when the measured peak
-    lies in [(1 − band)·eta_max, eta_max]. `duration` (s) is required for target "slosh" only.
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    target: Literal["time", "slosh"] = "time"
-    eta_max: float = Field(default=0.005, gt=0, le=0.05, allow_inf_nan=False)
-    trials: int = Field(default=5, ge=1, le=50)
-    band: float = Field(default=0.05, gt=0, lt=1, allow_inf_nan=False)
-    distance: float = Field(default=0.6, allow_inf_nan=False)
-    duration: float | None = Field(default=None, gt=0, allow_inf_nan=False)
-    settle: float = Field(default=1.0, ge=0, le=60, allow_inf_nan=False)
-    correction: Literal["limit", "model"] | None = None
-
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
-        if self.target == "slosh" and self.duration is None:
-            raise ValueError("learn.duration is required for target 'slosh'")
-        if self.target == "time" and self.duration is not None:
-            raise ValueError("learn.duration must not be given for target 'time'")
-        if self.target == "slosh" and self.correction == "limit":
-            raise ValueError("learn.correction 'limit' needs target 'time' (a slosh plan at a "
-                             "fixed duration has no limit to move)")
-        return self
-
-    @property
-    def method(self) -> str:
-        """The correction used: "limit" for time, "model" for slosh unless set."""
-        return self.correction or ("limit" if self.target == "time" else "model")
-
-
 @dataclass(frozen=True)
 class IterationRecord:
     """One trial of the loop as the journal keeps it (SI units)."""
@@ -104,6 +68,19 @@ class IterationRecord:
     measured_cost: float
     in_band: bool
     action: str
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """One trial's measurement as the loop reads it: peak and residual |η| (m) over the window
+    and after the motion, the measured cost (s), and `stop` (action, reason) if the loop ends."""
+
+    measured: FloatArray
+    peak: float
+    residual: float
+    cost: float
+    in_band: bool
+    stop: tuple[str, str] | None
 
 
 @dataclass(frozen=True)
@@ -149,9 +126,20 @@ class LearningLoop:
             raise RuntimeError("call first_plan() before observe()")
         return self._recipe
 
-    def observe(self, measured_eta: ArrayLike) -> Step:
-        """Take the measured η (m) of the last trial, on its recipe's grid over the motion and
-        the settle window (NaN where no trusted frame), and decide the next trial."""
+    @property
+    def planned_limit(self) -> float:
+        """The limit (m) the current recipe was planned for (eta_max unless tightened)."""
+        return self._limit
+
+    def adopt(self, recipe: Recipe, planned_limit: float | None = None) -> None:
+        """Carry on from a recipe planned earlier (the journal's), made for `planned_limit` (m,
+        default eta_max): a loop rebuilt after a restart starts here instead of `first_plan`."""
+        self._recipe = recipe
+        self._limit = self.spec.eta_max if planned_limit is None else planned_limit
+
+    def assess(self, measured_eta: ArrayLike) -> Assessment:
+        """What the last trial measured and whether the loop stops on it; changes nothing and
+        plans nothing, so it is quick enough to decide before the next trial is claimed."""
         recipe = self.recipe
         n_window = recipe.n_samples + round(self.spec.settle / recipe.dt)
         measured = _as_window(measured_eta, n_window)
@@ -160,37 +148,74 @@ class LearningLoop:
         cost = _measured_cost(self.problem(self.spec.eta_max), measured)
         low = (1.0 - self.spec.band) * self.spec.eta_max
         in_band = low <= peak <= self.spec.eta_max
-        index = len(self.records) + 1
-        predicted = float(recipe.meta.get("predicted_eta_peak", math.nan))
-        planned_for = self._limit
-
-        def record(action: str) -> IterationRecord:
-            r = IterationRecord(index, recipe.name, recipe.duration, planned_for, predicted,
-                                peak, residual, cost, in_band, action)
-            self.records.append(r)
-            return r
-
+        stop: tuple[str, str] | None = None
         if self.spec.method == "limit" and in_band:
-            return Step(record("converged"), None, True, "measured peak within the band")
-        if self.spec.method == "model" and self.spec.target == "slosh" \
+            stop = ("converged", "measured peak within the band")
+        elif self.spec.method == "model" and self.spec.target == "slosh" \
                 and cost >= self._best_cost * 0.99:
-            return Step(record("converged"), None, True, "the measured cost stopped falling")
-        if index >= self.spec.trials:
-            return Step(record("budget spent"), None, True, f"{self.spec.trials} trials run")
-        self._best_cost = min(self._best_cost, cost)
+            stop = ("converged", "the measured cost stopped falling")
+        elif len(self.records) + 1 >= self.spec.trials:
+            stop = ("budget spent", f"{self.spec.trials} trials run")
+        return Assessment(measured, peak, residual, cost, in_band, stop)
+
+    def observe(self, measured_eta: ArrayLike) -> Step:
+        """Take the measured η (m) of the last trial, on its recipe's grid over the motion and
+        the settle window (NaN where no trusted frame), and decide the next trial."""
+        assessment = self.assess(measured_eta)
+        if assessment.stop is not None:
+            action, reason = assessment.stop
+            return Step(self._record(assessment, action), None, True, reason)
+        ran, planned_for = self.recipe, self._limit
+        index = len(self.records) + 1
+        self._learn(assessment)
         if self.spec.method == "limit":
-            next_recipe, action = self._tighten(peak, index)
+            next_recipe, action = self._tighten(index)
         else:
-            next_recipe, action = self._identify(measured, index)
+            next_recipe, action = self._identify(index)
+        record = self._record(assessment, action, ran, planned_for)
         self._recipe = next_recipe
-        return Step(record(action), next_recipe, False, action)
+        return Step(record, next_recipe, False, action)
+
+    def replay(self, measured_eta: ArrayLike, action: str, next_recipe: Recipe | None,
+               next_limit: float | None) -> IterationRecord:
+        """Take back a trial decided on before (from the journal) without planning again: the
+        same bookkeeping as `observe`, with the decision it made then."""
+        assessment = self.assess(measured_eta)
+        if assessment.stop is None:
+            self._learn(assessment)
+        record = self._record(assessment, action)
+        if next_recipe is not None:
+            self.adopt(next_recipe, next_limit)
+        return record
+
+    def _record(self, assessment: Assessment, action: str, recipe: Recipe | None = None,
+                planned_for: float | None = None) -> IterationRecord:
+        """Keep the trial of `recipe` (default the current one), planned for `planned_for`."""
+        recipe = recipe or self.recipe
+        planned_for = self._limit if planned_for is None else planned_for
+        predicted = float(recipe.meta.get("predicted_eta_peak", math.nan))
+        record = IterationRecord(len(self.records) + 1, recipe.name, recipe.duration,
+                                 planned_for, predicted, assessment.peak, assessment.residual,
+                                 assessment.cost, assessment.in_band, action)
+        self.records.append(record)
+        return record
+
+    def _learn(self, assessment: Assessment) -> None:
+        """What a trial the loop carries on from adds to the correction's data."""
+        self._best_cost = min(self._best_cost, assessment.cost)
+        if self.spec.method == "limit":
+            self._history.append((self._limit, assessment.peak))
+        else:
+            padded = np.concatenate([np.asarray(self.recipe.a),
+                                     np.zeros(len(assessment.measured) - self.recipe.n_samples)])
+            self._trials.append((padded, assessment.measured))
 
     # ---- the two corrections ------------------------------------------------------------
 
-    def _tighten(self, peak: float, index: int) -> tuple[Recipe, str]:
-        """Re-plan for the limit that should make the measured peak the band's middle."""
+    def _tighten(self, index: int) -> tuple[Recipe, str]:
+        """Re-plan for the limit that should make the last measured peak the band's middle."""
         aim = (1.0 - self.spec.band / 2) * self.spec.eta_max
-        self._history.append((self._limit, peak))
+        peak = self._history[-1][1]
         limit = self._limit * aim / peak if peak > 0 else self._limit * LIMIT_RANGE[1]
         if len(self._history) >= 2:
             (l0, p0), (l1, p1) = self._history[-2:]
@@ -209,11 +234,8 @@ class LearningLoop:
         self._limit = limit
         return recipe, f"re-planned for limit {limit * 1e3:.3f} mm"
 
-    def _identify(self, measured: FloatArray, index: int) -> tuple[Recipe, str]:
+    def _identify(self, index: int) -> tuple[Recipe, str]:
         """Fit the model's scalings to every trial so far, and re-plan on the fitted model."""
-        padded = np.concatenate([np.asarray(self.recipe.a),
-                                 np.zeros(len(measured) - self.recipe.n_samples)])
-        self._trials.append((padded, measured))
         fitted = identify(self.model, self._trials, self.recipe.dt)
         problem = self.problem(self.spec.eta_max).model_copy(update={"model": fitted})
         try:

@@ -581,3 +581,39 @@ def test_a_call_with_no_daemon_fails_in_time_and_says_so(tmp_path: Path) -> None
     with Client(endpoint, timeout_s=0.2) as client, pytest.raises(TimeoutError) as failed:
         client.call("status")
     assert f"no connection to {endpoint}" in str(failed.value)
+
+
+def test_a_learning_campaign_is_planned_at_the_door_and_a_bad_learn_table_refused(
+        server: ServerThread, client: Client) -> None:
+    added = client.call("queue.add", {"campaign": {
+        "name": "learn", "policy": {"learn": {"target": "time", "eta_max": 0.005, "trials": 3},
+                                    "settle": {"threshold_m": 0.0001}}}})
+    assert len(added["item_ids"]) == 3
+    recipes = [client.call("queue.get", {"id": i, "include_recipe": True})["recipe"]
+               for i in added["item_ids"]]
+    assert {r["name"] for r in recipes} == {"learn-1"}  # the first plan, re-planned as it goes
+    assert Recipe.model_validate(recipes[0]).duration == pytest.approx(1.272)
+
+    before = server.inspector.dump()
+    for learn, field, limit in [({"trials": 500}, "campaign.policy.learn.trials", "50"),
+                                ({"eta_max": -1.0}, "campaign.policy.learn.eta_max", "0"),
+                                ({"distance": 5.0}, "campaign.policy.learn.distance", "2")]:
+        with pytest.raises(RemoteError) as info:
+            client.call("queue.add", {"campaign": {"name": "bad", "policy": {
+                "learn": learn, "settle": {"threshold_m": 0.0001}}}})
+        assert info.value.code == ErrorCode.INVALID_PARAMS
+        assert field in info.value.message and limit in info.value.message, info.value.message
+    still = {"threshold_m": 0.0001}
+    with pytest.raises(RemoteError, match=r"campaign.policy: .*settle.threshold_m = 0.0005 m must "
+                       r"be at most 0.000125 m"):
+        client.call("queue.add", {"campaign": {"name": "bad", "policy": {"learn": {}}}})
+    with pytest.raises(RemoteError, match=r"campaign\.recipes must be empty"):
+        client.call("queue.add", {"campaign": {"name": "bad", "recipes": [recipe_json()],
+                                               "policy": {"learn": {}, "settle": still}}})
+    with pytest.raises(RemoteError, match=r"policy\.learn needs a campaign"):
+        client.call("queue.add", {"recipes": [recipe_json()],
+                                  "policy": {"learn": {}, "settle": still}})
+    with pytest.raises(RemoteError, match="no first plan"):  # 0.6 m in 0.2 s: beyond a_max
+        client.call("queue.add", {"campaign": {"name": "bad", "policy": {"learn": {
+            "target": "slosh", "duration": 0.2, "trials": 2}, "settle": still}}})
+    assert server.inspector.dump() == before

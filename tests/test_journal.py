@@ -12,6 +12,7 @@ import pytest
 
 from labd.journal import (
     MAX_ITEMS_PER_ADD,
+    SCHEMA_VERSION,
     AsyncJournal,
     ConflictError,
     InvalidInputError,
@@ -50,7 +51,7 @@ def test_the_file_is_wal_with_full_sync_and_versioned(tmp_path: Path) -> None:
         conn = journal._conn
         assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         assert conn.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
-        assert conn.execute("PRAGMA user_version").fetchone()[0] == 1
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     assert (tmp_path / "labd.db").exists()
 
 

@@ -45,8 +45,11 @@ from labd.journal import (
 )
 from labd.journal.results import summaries, trial_lines
 from labd.journal.store import ADHOC_CAMPAIGN
+from labd.scheduler.learning import first_plan
 from labd.scheduler.placement import Workspace
+from plans.campaign import Campaign
 from plans.models import MSDModel
+from plans.ocp.errors import PlanningError
 from plans.recipe import Limits
 
 Method = Callable[[Any], Awaitable[JsonValue]]
@@ -143,6 +146,8 @@ class Handlers:
     # -- queue ----------------------------------------------------------------------------------
 
     async def queue_add(self, params: QueueAddParams) -> JsonValue:
+        if params.campaign is not None and params.campaign.policy.learn is not None:
+            params = params.model_copy(update={"campaign": await self._first_plan(params)})
         self._check_workspace(params)
         added: AddResult
         if params.campaign is not None:
@@ -154,6 +159,19 @@ class Handlers:
         self._announce("added", campaign_id=added.campaign_id, item_ids=list(added.item_ids))
         self._control.wake()
         return added.model_dump(mode="json")
+
+    async def _first_plan(self, params: QueueAddParams) -> Campaign:
+        """The learning campaign with its first trial planned on the station's model (in a worker
+        thread: a convex plan takes up to a second or so)."""
+        campaign = params.campaign
+        assert campaign is not None and campaign.policy.learn is not None
+        try:
+            recipe = await asyncio.to_thread(first_plan, campaign.policy.learn, self._model,
+                                             self._limits, campaign.name)
+        except PlanningError as exc:
+            raise RpcError(ErrorCode.INVALID_PARAMS, f"invalid params: campaign.policy.learn: "
+                           f"no first plan: {exc}") from None
+        return campaign.model_copy(update={"recipes": [recipe]})
 
     def _check_workspace(self, params: QueueAddParams) -> None:
         """Refuse a recipe that fits the limits but can run nowhere in the workspace."""

@@ -50,10 +50,16 @@ class QueueAddParams(Params):
         if self.campaign is not None:
             if self.name is not None or self.policy is not None:
                 raise ValueError("name and policy go inside campaign, not beside it")
+            if self.campaign.policy.learn is not None and self.campaign.recipes:
+                raise ValueError("campaign.recipes must be empty with campaign.policy.learn: the "
+                                 "daemon plans the motion the campaign learns on")
             trials = len(self.campaign.recipes) * self.campaign.policy.repeat
             if trials > MAX_ITEMS_PER_ADD:
                 raise ValueError(f"campaign.policy.repeat × {len(self.campaign.recipes)} recipes "
                                  f"= {trials} trials, more than {MAX_ITEMS_PER_ADD}")
+        elif self.policy is not None and self.policy.learn is not None:
+            raise ValueError("policy.learn needs a campaign (queue.add campaign = {name, policy}), "
+                             "not recipes: the daemon plans the motion it learns on")
         elif self.recipes is not None and self.policy is not None:
             trials = len(self.recipes) * self.policy.repeat
             if trials > MAX_ITEMS_PER_ADD:

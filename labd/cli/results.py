@@ -99,6 +99,22 @@ def _num(value: float | int | None, fmt: str) -> str:
     return "-" if value is None else format(value, fmt)
 
 
+def _iterations(lines: Sequence[TrialLine]) -> list[str]:
+    """Each learning campaign's iterations: the limit planned for, the duration, the peaks, and
+    what the loop did next."""
+    out: list[str] = []
+    for campaign in dict.fromkeys(line.campaign for line in lines if line.learn_iteration):
+        out += ["", f"learning campaign {campaign}:",
+                f"  {'iter':>4} {'limit mm':>8} {'dur s':>6} {'η pred mm':>9} {'η meas mm':>9}"
+                "  action"]
+        for line in lines:
+            if line.campaign == campaign and line.learn_iteration is not None:
+                out.append(f"  {line.learn_iteration:>4} {_mm(line.planned_limit_m):>8} "
+                           f"{line.duration_s:6.3f} {_mm(line.peak_eta_predicted_m):>9} "
+                           f"{_mm(line.peak_eta_measured_m):>9}  {line.learn_action}")
+    return out
+
+
 def render(lines: Sequence[TrialLine], tables: Sequence[CampaignSummary]) -> str:
     """The trial table and, per campaign, Table 1 beside the seed's."""
     if not lines:
@@ -118,6 +134,7 @@ def render(lines: Sequence[TrialLine], tables: Sequence[CampaignSummary]) -> str
             f"{_num(line.frames, 'd'):>6} {_num(line.frame_drops, 'd'):>5} "
             f"{_num(None if line.stream_p99_s is None else line.stream_p99_s * 1e3, '.3f'):>7} "
             f"{_num(line.settle_wait_s, '.2f'):>8}  {file}")
+    out += _iterations(lines)
     for table in tables:
         states = ", ".join(f"{k} {v}" for k, v in sorted(table.states.items()))
         out += ["", f"campaign {table.campaign} (#{table.campaign_id}): {table.trials} trials "

@@ -76,7 +76,7 @@ def write_campaign(recipes: Sequence[Recipe], directory: Path, name: str, *,
     (directory / RECIPE_DIR).mkdir(parents=True, exist_ok=True)
     lines = [f"name = {json.dumps(name)}", ""]
     policy = policy or CampaignPolicy()
-    lines += _toml_table("policy", policy.model_dump(exclude={"settle", "retry"}))
+    lines += _toml_table("policy", policy.model_dump(exclude={"settle", "retry", "learn"}))
     lines += _toml_table("policy.settle", policy.settle.model_dump(exclude_none=True))
     lines += _toml_table("policy.retry", policy.retry.model_dump())
     for index, recipe in enumerate(recipes):

@@ -159,6 +159,34 @@ class RecoveredItem(_Row):
     requeued: bool
 
 
+class LearnIteration(_Row):
+    """One observed trial of a learning campaign (`policy.learn`): the limit its plan was made for
+    and what it measured (m; duration s, cost s), and what the loop did next (`action`, and
+    `next_limit_m`, the limit of the next plan, None when it stopped or kept the plan)."""
+
+    iteration: int = Field(ge=1)
+    result_id: int
+    planned_limit_m: float
+    duration_s: float
+    predicted_peak_m: FiniteOrNone
+    measured_peak_m: float
+    measured_residual_m: float
+    measured_cost: float
+    in_band: bool
+    action: str = Field(max_length=1000)
+    next_limit_m: FiniteOrNone = None
+
+
+class LearnIterationRow(LearnIteration):
+    """A `LearnIteration` as stored, with the sha256 of the recipe it ran and of the next plan."""
+
+    id: int
+    campaign_id: int
+    recipe_sha256: str
+    next_recipe_sha256: str | None
+    recorded_at: float
+
+
 class HistoryEntry(_Row):
     id: int
     at: float

@@ -4,9 +4,11 @@ A *trial* here is one result row (one attempt of one queue item). Its line joins
 its item, campaign and recipe: the recipe's name, sha256 and profile kind (from the recipe's
 meta, read inside SQLite so the samples never leave the file), the peaks and the seed's metrics
 (MAE, RMSE, max error in m, P2P in %), the camera's frames and drops, the stream's p99 period
-error and the settle wait (s). A campaign's summary is the mean ± std over its finished (`done`)
-trials of each metric, for every model whose figures the trials carry (`analytic` today; a
-learned model's figures ride in `metrics` under its name), with the seed's Table 1 beside.
+error and the settle wait (s), and for a learning campaign's run its iteration, the limit it
+was planned for and what the loop did next. A campaign's summary is the mean ± std over its
+finished (`done`) trials of each metric, for every model whose figures the trials carry
+(`analytic` today; a learned model's figures ride in `metrics` under its name), with the seed's
+Table 1 beside.
 
 `labd results` and the API's `results.list` / `results.summary` both use these, so they give the
 same fields. Everything reads in one snapshot, so it works against a running daemon's journal
@@ -61,6 +63,12 @@ class TrialLine(BaseModel):
     finished_at: float | None
     models: dict[str, dict[str, float | None]] = Field(
         description="every model's metrics by name (mae, rmse, max_error in m; p2p_ratio %)")
+    learn_iteration: int | None = Field(
+        default=None, description="a learning campaign's iteration (1, 2, …) this run was")
+    planned_limit_m: float | None = Field(
+        default=None, description="the η limit the learning loop planned this run for")
+    learn_action: str | None = Field(
+        default=None, description="what the learning loop did after this run")
 
 
 class CampaignSummary(BaseModel):
@@ -81,11 +89,13 @@ SELECT r.id, r.item_id, i.campaign_id, c.name, i.trial_index, r.attempt, rc.name
        json_extract(rc.body, '$.meta'), rc.duration_s, r.status, r.peak_eta_measured_m,
        r.peak_eta_predicted_m, r.metrics, json_extract(r.row, '$.details.frames'),
        r.frame_drops, r.stream_jitter_p99_s, json_extract(r.row, '$.details.settle.waited_s'),
-       json_extract(r.row, '$.details.mirrored'), r.file_path, r.started_at, r.finished_at
+       json_extract(r.row, '$.details.mirrored'), r.file_path, r.started_at, r.finished_at,
+       li.iteration, li.planned_limit_m, li.action
 FROM results r
 JOIN items i ON i.id = r.item_id
 JOIN campaigns c ON c.id = i.campaign_id
 JOIN recipes rc ON rc.id = i.recipe_id
+LEFT JOIN learn_iterations li ON li.result_id = r.id
 """
 
 
@@ -155,7 +165,8 @@ def _line(row: Sequence[Any]) -> TrialLine:
         max_error_m=analytic.get("max_error"), p2p_percent=analytic.get("p2p_ratio"),
         frames=row[14], frame_drops=row[15], stream_p99_s=row[16], settle_wait_s=row[17],
         mirrored=None if row[18] is None else bool(row[18]), file=row[19], started_at=row[20],
-        finished_at=row[21], models=models)
+        finished_at=row[21], models=models, learn_iteration=row[22], planned_limit_m=row[23],
+        learn_action=row[24])
 
 
 def _models(metrics: dict[str, Any]) -> dict[str, dict[str, float | None]]:

@@ -84,10 +84,34 @@ CREATE INDEX history_by_campaign ON history (campaign_id, id);
 CREATE INDEX history_by_item ON history (item_id, id);
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1,)
+_V2 = """
+CREATE TABLE learn_iterations (
+    id                   INTEGER PRIMARY KEY,
+    campaign_id          INTEGER NOT NULL REFERENCES campaigns (id),
+    iteration            INTEGER NOT NULL,
+    result_id            INTEGER NOT NULL UNIQUE REFERENCES results (id),
+    recipe_id            INTEGER NOT NULL REFERENCES recipes (id),
+    planned_limit_m      REAL NOT NULL,
+    duration_s           REAL NOT NULL,
+    predicted_peak_m     REAL,
+    measured_peak_m      REAL NOT NULL,
+    measured_residual_m  REAL NOT NULL,
+    measured_cost        REAL NOT NULL,
+    in_band              INTEGER NOT NULL,
+    action               TEXT NOT NULL,
+    next_recipe_id       INTEGER REFERENCES recipes (id),
+    next_limit_m         REAL,
+    recorded_at          REAL NOT NULL,
+    UNIQUE (campaign_id, iteration)
+);
+"""
+"""Learning across trials (`policy.learn`): one row per observed trial, its plan and result and
+what the loop did next; unique per campaign and iteration, so a restart cannot count one twice."""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2)
 SCHEMA_VERSION = len(MIGRATIONS)
 
-TABLES = ("campaigns", "recipes", "items", "results", "history")
+TABLES = ("campaigns", "recipes", "items", "results", "history", "learn_iterations")
 
 
 def connect(path: Path, *, read_only: bool = False) -> sqlite3.Connection:

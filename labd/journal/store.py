@@ -39,6 +39,8 @@ from labd.journal.records import (
     ItemDetail,
     ItemRow,
     ItemState,
+    LearnIteration,
+    LearnIterationRow,
     NotFoundError,
     RecoveredItem,
     ResultRow,
@@ -173,7 +175,10 @@ class Journal:
 
     def add_campaign(self, campaign: Campaign) -> AddResult:
         """Queue every trial of `campaign` at the back of the queue, all or nothing."""
-        n_items = len(campaign.recipes) * campaign.policy.repeat
+        n_items = campaign.n_trials
+        if campaign.policy.learn is not None and not campaign.recipes:
+            raise InvalidInputError(f"campaign {campaign.name!r} learns across trials but has no "
+                                    "first plan: queue it through queue.add, which plans it")
         if n_items > MAX_ITEMS_PER_ADD:
             raise InvalidInputError(
                 f"campaign {campaign.name!r} has {len(campaign.recipes)} recipes × repeat "
@@ -477,6 +482,59 @@ class Journal:
                                                attempt=item.attempts, requeued=requeued))
         return recovered
 
+    def record_iteration(self, campaign_id: int, iteration: LearnIteration, recipe: Recipe,
+                         next_recipe: Recipe | None = None,
+                         stop_reason: str | None = None) -> LearnIterationRow:
+        """Keep one observed trial of a learning campaign, all or nothing: its row; with
+        `next_recipe`, every trial of the campaign still to run (queued, or claimed and waiting for
+        this plan) gets it; with `stop_reason`, the trials left are removed and the campaign is
+        done. Iterations are numbered 1, 2, … in order: recording one twice is a ConflictError."""
+        with self._write() as conn:
+            self._campaign(conn, campaign_id)
+            recorded = conn.execute("SELECT COUNT(*) FROM learn_iterations WHERE campaign_id = ?",
+                                    (campaign_id,)).fetchone()[0]
+            if iteration.iteration != recorded + 1:
+                raise ConflictError(f"campaign {campaign_id} has {recorded} learning iterations; "
+                                    f"iteration {iteration.iteration} cannot be recorded next")
+            recipe_id = self._store_recipe(conn, recipe)
+            next_id = None if next_recipe is None else self._store_recipe(conn, next_recipe)
+            now = self._clock()
+            row_id = conn.execute(
+                "INSERT INTO learn_iterations (campaign_id, iteration, result_id, recipe_id, "
+                "planned_limit_m, duration_s, predicted_peak_m, measured_peak_m, "
+                "measured_residual_m, measured_cost, in_band, action, next_recipe_id, "
+                "next_limit_m, recorded_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (campaign_id, iteration.iteration, iteration.result_id, recipe_id,
+                 iteration.planned_limit_m, iteration.duration_s, iteration.predicted_peak_m,
+                 iteration.measured_peak_m, iteration.measured_residual_m,
+                 iteration.measured_cost, iteration.in_band, iteration.action, next_id,
+                 iteration.next_limit_m, now)).lastrowid
+            data: dict[str, JsonValue] = {"iteration": iteration.iteration,
+                                          "measured_peak_m": iteration.measured_peak_m,
+                                          "action": iteration.action}
+            self._log(conn, "learn.iteration", f"campaign {campaign_id} learning iteration "
+                      f"{iteration.iteration}: {iteration.action}", campaign_id=campaign_id,
+                      data=data)
+            if next_id is not None:
+                conn.execute("UPDATE items SET recipe_id = ?, updated_at = ? WHERE "
+                             "campaign_id = ? AND state IN ('queued', 'running')",
+                             (next_id, now, campaign_id))
+            if stop_reason is not None:
+                # A claimed trial is left only when the loop was decided late (after a
+                # restart) and stops: the engine then skips it, removed.
+                left = [row[0] for row in conn.execute(
+                    "SELECT id FROM items WHERE campaign_id = ? AND state IN "
+                    "('queued', 'running')", (campaign_id,))]
+                for item_id in left:
+                    self._set_item_state(conn, item_id, "removed",
+                                         last_error=f"learning stopped: {stop_reason}")
+                self._log(conn, "learn.stopped", f"campaign {campaign_id} stopped learning after "
+                          f"iteration {iteration.iteration}: {stop_reason}",
+                          campaign_id=campaign_id, data={"removed": left})
+                self._settle_campaign(conn, campaign_id)
+            assert row_id is not None
+            return _learn_row(conn, row_id)
+
     def set_result_file(self, result_id: int, file_path: str) -> None:
         """Attach a file to a result after the fact (a recovered `.part` of an interrupted run)."""
         with self._write() as conn:
@@ -618,6 +676,38 @@ def _item_row(row: Sequence[Any]) -> ItemRow:
                    recipe_name=row[4], duration_s=row[5], n_samples=row[6], state=row[7],
                    position=row[8], attempts=row[9], last_error=row[10], created_at=row[11],
                    updated_at=row[12], started_at=row[13], finished_at=row[14])
+
+
+_LEARN_COLUMNS = """
+    l.id, l.campaign_id, l.iteration, l.result_id, r.sha256, l.planned_limit_m, l.duration_s,
+    l.predicted_peak_m, l.measured_peak_m, l.measured_residual_m, l.measured_cost, l.in_band,
+    l.action, n.sha256, l.next_limit_m, l.recorded_at
+"""
+_LEARN_FROM = """
+    FROM learn_iterations l JOIN recipes r ON r.id = l.recipe_id
+    LEFT JOIN recipes n ON n.id = l.next_recipe_id
+"""
+
+
+def learn_rows(conn: sqlite3.Connection, campaign_id: int) -> list[LearnIterationRow]:
+    """A campaign's learning iterations in order (inside a read transaction)."""
+    rows = conn.execute(f"SELECT {_LEARN_COLUMNS} {_LEARN_FROM} WHERE l.campaign_id = ? "
+                        "ORDER BY l.iteration", (campaign_id,)).fetchall()
+    return [_learn_from(row) for row in rows]
+
+
+def _learn_row(conn: sqlite3.Connection, row_id: int) -> LearnIterationRow:
+    return _learn_from(conn.execute(f"SELECT {_LEARN_COLUMNS} {_LEARN_FROM} WHERE l.id = ?",
+                                    (row_id,)).fetchone())
+
+
+def _learn_from(row: Sequence[Any]) -> LearnIterationRow:
+    return LearnIterationRow(
+        id=row[0], campaign_id=row[1], iteration=row[2], result_id=row[3], recipe_sha256=row[4],
+        planned_limit_m=row[5], duration_s=row[6], predicted_peak_m=row[7],
+        measured_peak_m=row[8], measured_residual_m=row[9], measured_cost=row[10],
+        in_band=bool(row[11]), action=row[12], next_recipe_sha256=row[13], next_limit_m=row[14],
+        recorded_at=row[15])
 
 
 def _result_row(row: Sequence[Any]) -> ResultRow:

@@ -19,9 +19,10 @@ from pydantic import JsonValue
 
 from drivers.kawasaki.faults import KawasakiError
 from labd.control import RunStateError
-from labd.journal import AsyncJournal, Journal
+from labd.journal import AsyncJournal, ConflictError, Journal
 from labd.journal.records import ClaimedItem, TrialResult
 from labd.scheduler.disk import DiskError
+from labd.scheduler.learning import Learning, LearningError, LearningStoppedError
 from labd.scheduler.trial import Publish, TrialContext, TrialOutcome, TrialRunner
 
 log = structlog.get_logger("labd.engine")
@@ -39,6 +40,7 @@ class RunEngine:
     def __init__(self, journal: AsyncJournal, ctx: TrialContext, publish: Publish, *,
                  on_campaign_end: Callable[[int, str], None] | None = None) -> None:
         self._journal = journal
+        self._learning = Learning(journal, ctx.model, ctx.limits, ctx.workspace)
         self._ctx = ctx
         self._publish = publish
         self._on_campaign_end = on_campaign_end
@@ -132,7 +134,14 @@ class RunEngine:
                 continue
             if await self._disk_is_short(item):
                 continue
-            self._runner = TrialRunner(self._ctx, item)
+            try:
+                revision = await self._learning.prepare(item) if item.policy.learn else None
+            except LearningStoppedError:
+                continue  # the journal removed the item as the loop ended
+            except LearningError as exc:
+                await self._hold_learning(item, str(exc))
+                continue
+            self._runner = TrialRunner(self._ctx, item, revision=revision)
             with structlog.contextvars.bound_contextvars(
                     trial_id=item.item_id, campaign=item.campaign, recipe=item.recipe.name):
                 log.info("trial.start", attempt=item.attempt)
@@ -143,6 +152,8 @@ class RunEngine:
                     await self._conclude(item.item_id, item.campaign_id, outcome)
                 finally:
                     self._runner = None
+                if item.policy.learn is not None:
+                    await self._learn_from(item)
                 log.info("trial.end", status=outcome.result.status, error=outcome.result.error,
                          peak_measured_m=outcome.result.peak_eta_measured_m,
                          peak_predicted_m=outcome.result.peak_eta_predicted_m)
@@ -165,6 +176,23 @@ class RunEngine:
             return TrialOutcome(
                 TrialResult(status="failed", started_at=started, finished_at=time.time(),
                             error=reason), fault=RuntimeError(reason))
+
+    async def _learn_from(self, item: ClaimedItem) -> None:
+        """Give the finished trial to its campaign's learning loop; a loop that cannot go on
+        pauses the campaign with the reason."""
+        try:
+            await self._learning.after_trial(item)
+        except LearningError as exc:
+            log.warning("campaign.paused", reason=str(exc))
+            with contextlib.suppress(ConflictError):  # the campaign has ended meanwhile
+                await self._journal.run(Journal.set_campaign_state, item.campaign_id, "paused",
+                                        str(exc))
+
+    async def _hold_learning(self, item: ClaimedItem, reason: str) -> None:
+        """Put a claimed trial back unstarted and pause its campaign: its loop has no plan."""
+        await self._journal.run(Journal.release, item.item_id, reason)
+        log.warning("campaign.paused", reason=reason)
+        await self._journal.run(Journal.set_campaign_state, item.campaign_id, "paused", reason)
 
     async def _disk_is_short(self, item: ClaimedItem) -> bool:
         """If the claimed trial's file would not fit on the data disk, put it back unstarted

@@ -32,6 +32,7 @@ from labd.scheduler import active_settle
 from labd.scheduler.capture import TrialCapture
 from labd.scheduler.disk import DiskBudget, DiskError, disk_failure_reason, salvage
 from labd.scheduler.frames import FramePump
+from labd.scheduler.learning import WINDOW_KEY, LearningError, measured_window
 from labd.scheduler.placement import (
     Placement,
     PlacementError,
@@ -142,6 +143,7 @@ class TrialRunner:
 
     ctx: TrialContext
     item: ClaimedItem
+    revision: asyncio.Future[Recipe] | None = None  # a learning campaign's re-plan to run instead
     _run: MotionRun | None = None
     _abort: _Abort | None = None
     _tail: asyncio.Event = field(default_factory=asyncio.Event)
@@ -168,6 +170,8 @@ class TrialRunner:
             if self._abort is not None:
                 return self._aborted_before_motion(started_wall, details)
             await self._settle_actively(pose, details)
+            if self.revision is not None:
+                placement = await self._revised(pose, details)
             # The trial's IK runs while the liquid settles.
             planning = asyncio.create_task(ctx.robot.plan(placement.recipe, pose))
             try:
@@ -187,6 +191,8 @@ class TrialRunner:
             return self._failed_before_motion(started_wall, details, exc, retry=False)
         except KawasakiError as exc:
             return self._failed_before_motion(started_wall, details, exc, fault=exc)
+        except LearningError as exc:
+            return self._failed_before_motion(started_wall, details, exc, retry=False, fault=exc)
         if self._abort is not None:
             return self._aborted_before_motion(started_wall, details)
         return await self._record(placement.recipe, pose, plan, started_wall, details)
@@ -204,6 +210,18 @@ class TrialRunner:
         if outcome.damped:
             ctx.last_motion_end_ns = time.monotonic_ns()
         details["active_settling"] = outcome.detail()
+
+    async def _revised(self, pose: Pose, details: dict[str, Any]) -> Placement:
+        """The learning loop's re-plan for this trial (it ran while the liquid settled), placed
+        where the arm is; the same motion's placement, so it needs no reposition."""
+        assert self.revision is not None
+        recipe = await self.revision
+        placement = place(recipe, self.ctx.geometry.position_of(pose), self.ctx.workspace,
+                          alternate=self.item.policy.alternate)
+        if placement.reposition_to is not None:
+            raise PlacementError(f"the re-planned recipe {recipe.name!r} does not start here")
+        details["revised_to"] = recipe.name
+        return placement
 
     async def _reposition(self, pose: Pose, placement: Placement,
                           details: dict[str, Any]) -> Pose:
@@ -364,6 +382,8 @@ class TrialRunner:
         for k, t in enumerate(prediction.times_ns.tolist()):
             recording.model_eta(t, topics.ModelEta(**{name: v[k] for name, v in series.items()}))
         times, measured = capture.measured()
+        if self.item.policy.learn is not None:
+            details[WINDOW_KEY] = measured_window(prediction.times_ns, times, measured)
         metrics = trial_metrics(prediction, times, measured)
         if learned is not None and ctx.learned is not None:
             # A learned model's figures ride in `metrics` under its name (labd.journal.results).
