@@ -152,9 +152,12 @@ class Learning:
         order, waiting for each re-plan."""
         session, undecided = await self._rebuild(campaign_id, name, spec)
         for observation in undecided:
+            if self._sessions.get(campaign_id) is not session:
+                break  # stopped: a later result (a retry of a removed trial) teaches nothing
+            await self._decide(session, observation)
             if session.pending is not None:
                 await session.pending
-            await self._decide(session, observation)
+                session.pending = None
         if self._sessions.get(campaign_id) is not session:
             raise LearningStoppedError(f"campaign {name!r} stopped learning")
         log.info("learn.rebuilt", campaign=name, iterations=len(session.loop.records),
