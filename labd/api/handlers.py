@@ -45,11 +45,9 @@ from labd.journal import (
 )
 from labd.journal.results import summaries, trial_lines
 from labd.journal.store import ADHOC_CAMPAIGN
-from labd.scheduler.learning import first_plan
 from labd.scheduler.placement import Workspace
 from plans.campaign import Campaign
 from plans.models import MSDModel
-from plans.ocp.errors import PlanningError
 from plans.recipe import Limits
 
 Method = Callable[[Any], Awaitable[JsonValue]]
@@ -163,6 +161,11 @@ class Handlers:
     async def _first_plan(self, params: QueueAddParams) -> Campaign:
         """The learning campaign with its first trial planned on the station's model (in a worker
         thread: a convex plan takes up to a second or so)."""
+        # The planners load the convex solvers: only here, so that the CLI, which imports the
+        # API's client beside this module, starts without them.
+        from labd.scheduler.learning import first_plan
+        from plans.ocp.errors import PlanningError
+
         campaign = params.campaign
         assert campaign is not None and campaign.policy.learn is not None
         try:
