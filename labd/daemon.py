@@ -9,6 +9,7 @@ current trial under control (it is requeued), then everything is flushed and clo
 from __future__ import annotations
 
 import asyncio
+import faulthandler
 import io
 import re
 import signal
@@ -272,5 +273,8 @@ async def _cancel(tasks: list[asyncio.Task[Any]]) -> list[tuple[str, Exception]]
 
 def main(settings: Settings) -> int:
     configure_logging(settings.log.level, json=settings.log.json_lines)
+    # systemd's watchdog kills a hung daemon with SIGABRT: the journal then shows every
+    # thread's stack, i.e. where it hung.
+    faulthandler.enable()
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     return asyncio.run(run_daemon(settings))

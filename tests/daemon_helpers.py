@@ -78,11 +78,18 @@ class Daemon:
         if self.process is None or self.process.poll() is not None:
             return self.process.returncode if self.process else 0
         self.signal(signal.SIGTERM)
-        try:
-            return self.wait(30)
+        try:  # labd.service gives it TimeoutStopSec=60s; on a quiet machine it takes 1-4 s
+            return self.wait(60)
         except subprocess.TimeoutExpired:
-            self.process.kill()
-            raise
+            self.signal(signal.SIGUSR2)  # the daemon logs where each of its tasks is waiting
+            time.sleep(1.0)
+            self.signal(signal.SIGABRT)  # and faulthandler prints every thread's stack
+            try:
+                self.wait(5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+            raise AssertionError("the daemon did not stop within 60 s of SIGTERM\n"
+                                 + self.log_tail(150)) from None
 
     def log_tail(self, lines: int = 30) -> str:
         path = self.folder / "daemon.log"
