@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -128,6 +129,46 @@ def test_onnx_and_torch_agree_within_a_micrometre(trained: dict[str, Fitted],
     # Dynamic axes: another batch size and length, and a single unbatched series.
     single = model.simulate(acc[0, :777], twin_data.dt)
     assert single.shape == (777,)
+
+
+@pytest.mark.parametrize("arch", ["tuning", "residual", "blackbox"])
+def test_a_flask_at_rest_does_not_slosh(trained: dict[str, Fitted], twin_data: Dataset,
+                                        arch: str) -> None:
+    """No motion, no η: the networks' biases must not invent a constant offset."""
+    model = LearnedModel.load(trained[arch].path)
+    assert np.max(np.abs(model.simulate(np.zeros((3, 400)), twin_data.dt))) < 1e-9
+
+
+def test_the_selection_split_is_cut_from_training_and_stable(twin_data: Dataset) -> None:
+    fit_rows, selection = twin_data.selection_split(0.25)
+    train_rows = twin_data.indices("train")
+    assert selection.size == round(0.25 * train_rows.size) >= 1
+    assert np.array_equal(np.sort(np.concatenate([fit_rows, selection])), train_rows)
+    assert not set(selection) & set(twin_data.indices("validation"))
+    again_fit, again_selection = load_dataset(twin_data.path).selection_split(0.25)
+    assert np.array_equal(again_selection, selection) and np.array_equal(again_fit, fit_rows)
+    with pytest.raises(ValueError, match="selection fraction"):
+        twin_data.selection_split(1.0)
+
+
+def test_training_never_looks_at_the_validation_split(twin_dataset: Path,
+                                                      tmp_path: Path) -> None:
+    """The same run on a copy whose validation η is zeroed: identical epochs and weights, so
+    the figures reported on validation are of trajectories the run has not seen."""
+    blinded = tmp_path / "blinded.h5"
+    blinded.write_bytes(twin_dataset.read_bytes())
+    with h5py.File(blinded, "r+") as file:
+        rows = np.flatnonzero(file["trials/split"].asstr()[...] == "validation")
+        eta = file["eta"][...]
+        eta[rows] = 0.0
+        file["eta"][...] = eta
+    settings = TrainSettings("residual", SMALL, max_epochs=2, progress=False)
+    original = train(settings, load_dataset(twin_dataset), tmp_path / "original")
+    other = train(settings, load_dataset(blinded), tmp_path / "blinded")
+    assert original.history == other.history
+    for a, b in zip(original.net.state_dict().values(), other.net.state_dict().values(),
+                    strict=True):
+        assert torch.equal(a, b)
 
 
 def test_the_model_card_describes_the_model(trained: dict[str, Fitted],

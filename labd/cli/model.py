@@ -37,17 +37,20 @@ def register(commands: argparse._SubParsersAction) -> None:
     train.add_argument("-o", "--output", type=Path, required=True,
                        help="folder for checkpoint.pt and model.onnx")
     train.add_argument("--name", help="model name in its card (default: architecture-datahash)")
-    train.add_argument("--epochs", type=int, default=100, help="most epochs (default 100)")
-    train.add_argument("--patience", type=int, default=10,
-                       help="stop after this many epochs without a better validation RMSE")
+    train.add_argument("--epochs", type=int, default=40, help="most epochs (default 40)")
+    train.add_argument("--patience", type=int, default=8,
+                       help="stop after this many epochs without a better selection RMSE")
+    train.add_argument("--lr-patience", type=int, default=3,
+                       help="halve the learning rate after this many epochs without a better "
+                       "selection RMSE")
     train.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     train.add_argument("--cell", choices=("lstm", "gru"), default="gru")
     train.add_argument("--hidden", type=int, default=32, help="hidden units per layer")
     train.add_argument("--layers", type=int, default=1)
     train.add_argument("--dropout", type=float, default=0.0)
-    train.add_argument("--lr", type=float, default=1e-2, help="Adam learning rate")
-    train.add_argument("--batch-size", type=int, default=32)
-    train.add_argument("--scaling-weight", type=float, default=1e-2,
+    train.add_argument("--lr", type=float, default=3e-3, help="initial Adam learning rate")
+    train.add_argument("--batch-size", type=int, default=64)
+    train.add_argument("--scaling-weight", type=float, default=1e-4,
                        help="pull of the tuning scalings towards nominal")
     train.add_argument("--magnitude-weight", type=float, default=1e-2,
                        help="penalty on the residual's size")
@@ -90,6 +93,9 @@ def _learning_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of weights and shuffling")
     parser.add_argument("--decimation", type=int, default=5,
                         help="controller samples per network step (default 5: 20 ms)")
+    parser.add_argument("--selection-fraction", type=float, default=0.1,
+                        help="share of the training trials held out to pick the best epoch "
+                        "(the validation split stays unseen; default 0.1)")
     parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -118,7 +124,9 @@ def train_command(args: argparse.Namespace) -> int:
                             magnitude_weight=args.magnitude_weight,
                             roughness_weight=args.roughness_weight)
     settings = TrainSettings(args.arch, hyper, max_epochs=args.epochs, patience=args.patience,
-                             seed=args.seed, device=device, progress=not args.quiet)
+                             lr_patience=args.lr_patience,
+                             selection_fraction=args.selection_fraction, seed=args.seed,
+                             device=device, progress=not args.quiet)
     fitted = fit(settings, load_dataset(args.data), args.output, name=args.name,
                  resume=args.resume)
     result = fitted.result
@@ -137,7 +145,9 @@ def tune_command(args: argparse.Namespace) -> int:
     settings = TuneSettings(args.arch, trials=args.trials,
                             storage=args.storage or default_storage(args.output),
                             study=args.study, max_epochs=args.epochs, patience=args.patience,
-                            decimation=args.decimation, seed=args.seed, device=device,
+                            decimation=args.decimation,
+                            selection_fraction=args.selection_fraction, seed=args.seed,
+                            device=device,
                             progress=not args.quiet)
     study = tune(settings, load_dataset(args.data), args.output)
     complete = [t for t in study.trials if t.value is not None]
@@ -145,7 +155,7 @@ def tune_command(args: argparse.Namespace) -> int:
                                   "complete": len(complete)}
     if complete:
         best = study.best_trial
-        summary |= {"best_trial": best.number, "best_validation_rmse_m": best.value,
+        summary |= {"best_trial": best.number, "best_selection_rmse_m": best.value,
                     "best_params": best.params, "best_model": best.user_attrs.get("model")}
     print(json.dumps(summary, indent=2))
     return 0

@@ -26,7 +26,8 @@ class Dataset:
     """The arrays of one dataset file (N trials × T samples every `dt` s), SI units.
 
     `acc` (m/s²), `eta` (m, zero where masked), `eta_model` (m, the analytic prediction), `mask`
-    (sample valid); per trial `names`, `kinds`, `families`, `splits` and `n_valid`.
+    (sample valid); per trial `names`, `recipe_hashes` (hex sha256), `kinds`, `families`,
+    `splits` and `n_valid`.
     """
 
     path: Path
@@ -40,6 +41,7 @@ class Dataset:
     eta_model: NDArray[np.float64]
     mask: NDArray[np.bool_]
     names: NDArray[np.str_]
+    recipe_hashes: NDArray[np.str_]
     kinds: NDArray[np.str_]
     families: NDArray[np.str_]
     splits: NDArray[np.str_]
@@ -59,6 +61,24 @@ class Dataset:
 
     def split_counts(self) -> dict[str, int]:
         return {name: int(np.count_nonzero(self.splits == name)) for name in SPLITS}
+
+    def selection_split(self, fraction: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """The train split cut in two: (fit, selection) trial indices.
+
+        Selection is the `fraction` of training trials (at least one, and never all) whose recipe
+        hashes rank lowest by their last 64 bits; the validation split is drawn from the first 64
+        bits, so the two are independent. Early stopping and hyperparameter search look only at
+        selection, which keeps the validation split unseen until it is reported.
+        """
+        if not 0.0 < fraction < 1.0:
+            raise ValueError(f"selection fraction must be in (0, 1), got {fraction}")
+        train = self.indices("train")
+        if train.size < 2:
+            raise ValueError(f"{self.path}: {train.size} training trials; selection needs two")
+        count = min(max(round(fraction * train.size), 1), train.size - 1)
+        keys = [int(h[-16:], 16) for h in self.recipe_hashes[train]]
+        ranked = train[np.argsort(keys, kind="stable")]
+        return np.sort(ranked[count:]), np.sort(ranked[:count])
 
 
 def file_sha256(path: Path) -> str:
@@ -108,6 +128,7 @@ def load_dataset(path: str | Path) -> Dataset:
             eta_model=file["eta_model"][()].astype(np.float64),
             mask=file["mask"][()].astype(bool),
             names=_strings(trials, "name"),
+            recipe_hashes=_strings(trials, "recipe_hash"),
             kinds=_strings(trials, "kind"),
             families=_strings(trials, "family"),
             splits=_strings(trials, "split"),

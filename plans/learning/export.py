@@ -20,7 +20,7 @@ import torch
 
 from plans.learning.dataset import Dataset
 from plans.learning.networks import Hyperparameters, SloshNet
-from plans.models.learned import CARD_KEY, OUTPUTS, ModelCard, card_json
+from plans.models.learned import CARD_KEY, INPUTS, OUTPUTS, ModelCard, card_json
 
 OPSET = 17
 
@@ -52,9 +52,10 @@ def make_card(name: str, net: SloshNet, data: Dataset, hyper: Hyperparameters,
 def export_onnx(net: SloshNet, card: ModelCard, path: Path) -> Path:
     """Write `net` (on the CPU, eval mode) as ONNX with `card` in its metadata."""
     net = net.to("cpu").eval()
-    example = torch.zeros(2, 16, dtype=torch.float32)
+    inputs = INPUTS[net.architecture]
+    example = tuple(torch.zeros(2, 16, dtype=torch.float32) for _ in inputs)
     outputs = OUTPUTS[net.architecture]
-    axes = {"acc": {0: "batch", 1: "time"}}
+    axes = {name: {0: "batch", 1: "time"} for name in inputs}
     for name in outputs:
         axes[name] = {0: "batch"} if name == "scalings" else {0: "batch", 1: "time"}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -62,7 +63,7 @@ def export_onnx(net: SloshNet, card: ModelCard, path: Path) -> Path:
         # The legacy exporter announces its deprecation and warns about RNN batch sizes, which
         # the explicit initial states of `Encoder` already handle.
         warnings.simplefilter("ignore")
-        torch.onnx.export(net, (example,), str(path), input_names=["acc"],
+        torch.onnx.export(net, example, str(path), input_names=list(inputs),
                           output_names=list(outputs), dynamic_axes=axes, opset_version=OPSET,
                           dynamo=False)
     proto = onnx.load(str(path))

@@ -1,9 +1,13 @@
-"""Training one learned model on a dataset's train split, early-stopped on its validation split.
+"""Training one learned model on a dataset's train split, early-stopped on a selection split.
 
 The loss is the seed's Eq. 12, the mean squared error between predicted and measured η over the
 valid samples (η in units of `networks.eta_scale`, so it is of order one), plus the architecture's
-regularisation. Every epoch ends with a checkpoint; a run resumed from it replays the same batches
-(the shuffle is seeded per epoch, and torch's RNG state is saved), so it continues where it stopped.
+regularisation. A selection split carved from the training trials (`Dataset.selection_split`)
+picks the best epoch, lowers the learning rate when it stalls and stops the run; the validation
+split is never looked at here, so the figures reported on it are of unseen trajectories.
+
+Every epoch ends with a checkpoint; a run resumed from it replays the same batches (the shuffle is
+seeded per epoch, and torch's RNG state is saved), so it continues where it stopped.
 """
 
 from __future__ import annotations
@@ -25,8 +29,18 @@ from plans.models.learned import Architecture
 CHECKPOINT = "checkpoint.pt"
 
 EpochCallback = Callable[[int, float], None]
-"""Called after each epoch with (epoch, validation RMSE in m); it may raise to stop the run
+"""Called after each epoch with (epoch, selection RMSE in m); it may raise to stop the run
 (Optuna's pruning does)."""
+
+GRADIENT_CLIP = 1.0
+"""Largest gradient norm of a step: one violent batch must not undo the recurrent weights."""
+TUNING_HEAD_LR = 10.0
+"""The tuning head's learning rate, as a multiple of the network's. Its outputs are a handful of
+per-trajectory constants whose raw values must travel O(1) (a 30 ms delay is 2 logits from the
+initial 5 ms), and Adam moves a weight by about the learning rate per step: at 3e-3 the delay
+took some 700 steps to arrive, and meanwhile everything else fitted the wrong delay."""
+LR_FACTOR = 0.5
+"""The learning rate is multiplied by this after `lr_patience` epochs without a better epoch."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +51,8 @@ class TrainSettings:
     hyper: Hyperparameters = field(default_factory=Hyperparameters)
     max_epochs: int = 100
     patience: int = 10
+    lr_patience: int = 3
+    selection_fraction: float = 0.1
     seed: int = 0
     device: str = "cpu"
     progress: bool = True
@@ -44,11 +60,11 @@ class TrainSettings:
 
 @dataclass
 class TrainResult:
-    """The best network (by validation RMSE) and the per-epoch history."""
+    """The best network (by selection RMSE) and the per-epoch history."""
 
     net: SloshNet
     best_epoch: int
-    best_validation_rmse_m: float
+    best_selection_rmse_m: float
     history: list[dict[str, float]]
     stopped_early: bool
 
@@ -83,6 +99,24 @@ def _masked_mse(predicted: torch.Tensor, measured: torch.Tensor,
     return ((predicted - measured) ** 2 * weights).sum() / weights.sum().clamp(min=1.0)
 
 
+def _data_losses(outputs: dict[str, torch.Tensor], measured: torch.Tensor, mask: torch.Tensor,
+                 scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(Eq. 12 of the prediction, the data term to minimise), η in units of `scale` (m).
+
+    For the residual the two differ: its tuned model must stand on its own, so the scalings are
+    fitted by Eq. 12 of the tuned η alone, and the correction by Eq. 12 of the sum with the tuned
+    η held fixed. Trained jointly through the sum, the flexible correction took over part of the
+    transport delay, which it reproduces less well than the exact kernel (peaks came out high).
+    """
+    eta = outputs["eta"] / scale
+    eq12 = _masked_mse(eta, measured, mask)
+    if "eta_tuned" not in outputs:
+        return eq12, eq12
+    tuned = outputs["eta_tuned"] / scale
+    corrected = tuned.detach() + (eta - tuned)
+    return eq12, _masked_mse(tuned, measured, mask) + _masked_mse(corrected, measured, mask)
+
+
 def evaluate_rmse(net: SloshNet, data: Dataset, split: _Split, batch_size: int) -> float:
     """RMSE (m) over every valid sample of `split`, the network in eval mode."""
     net.eval()
@@ -105,22 +139,26 @@ def build_net(settings: TrainSettings, data: Dataset) -> SloshNet:
 
 def _identity(settings: TrainSettings, data: Dataset) -> dict[str, Any]:
     return {"architecture": settings.architecture, "hyper": settings.hyper.model_dump(),
-            "seed": settings.seed, "dataset_sha256": data.sha256}
+            "seed": settings.seed, "selection_fraction": settings.selection_fraction,
+            "dataset_sha256": data.sha256}
 
 
 def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool = False,
           on_epoch: EpochCallback | None = None) -> TrainResult:
-    """Train until `max_epochs` or `patience` epochs without a better validation RMSE.
+    """Train until `max_epochs` or `patience` epochs without a better selection RMSE.
 
     A checkpoint is written to `out_dir/checkpoint.pt` after every epoch. With `resume`, training
     continues from it (refused if it was made with other settings or data).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     h = settings.hyper
-    train_split = _Split(data, data.indices("train"), settings.device)
-    validation = _Split(data, data.indices("validation"), settings.device)
+    fit_indices, selection_indices = data.selection_split(settings.selection_fraction)
+    train_split = _Split(data, fit_indices, settings.device)
+    selection = _Split(data, selection_indices, settings.device)
     net = build_net(settings, data)
-    optimiser = torch.optim.Adam(net.parameters(), lr=h.learning_rate)
+    optimiser = torch.optim.Adam(_parameter_groups(net, h.learning_rate), lr=h.learning_rate)
+    schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimiser, factor=LR_FACTOR, patience=settings.lr_patience)
     scale = float(net.eta_scale)
     history: list[dict[str, float]] = []
     best = {"rmse": math.inf, "epoch": -1, "state": _state_copy(net)}
@@ -134,6 +172,7 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
                              f"{checkpoint['identity']}, now {_identity(settings, data)}")
         net.load_state_dict(checkpoint["net"])
         optimiser.load_state_dict(checkpoint["optimiser"])
+        schedule.load_state_dict(checkpoint["schedule"])
         torch.set_rng_state(checkpoint["torch_rng"].cpu())  # map_location moved it
         history, best, bad_epochs = checkpoint["history"], checkpoint["best"], checkpoint["bad"]
         start_epoch = len(history)
@@ -141,9 +180,10 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
     n_train = train_split.acc.shape[0]
     stopped_early = bad_epochs >= settings.patience
     if settings.progress:
-        tqdm.write(f"{n_train} training, {validation.acc.shape[0]} validation trajectories; "
-                   f"validation RMSE of the analytic model "
-                   f"{_analytic_rmse(data, validation) * 1e3:.4f} mm")
+        tqdm.write(f"{n_train} training, {selection.acc.shape[0]} selection trajectories "
+                   f"(the {data.split_counts()['validation']} of validation are kept unseen); "
+                   f"selection RMSE of the analytic model "
+                   f"{_analytic_rmse(data, selection) * 1e3:.4f} mm")
     for epoch in range(start_epoch, settings.max_epochs):
         if stopped_early:
             break
@@ -156,21 +196,24 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
         for rows in bar:
             index = torch.as_tensor(rows, device=settings.device)
             outputs = predict(net, data.model, train_split.acc[index], data.dt)
-            data_loss = _masked_mse(outputs["eta"] / scale, train_split.eta[index] / scale,
-                                    train_split.mask[index])
+            data_loss, fit_loss = _data_losses(outputs, train_split.eta[index] / scale,
+                                               train_split.mask[index], scale)
             reg = regularisation(net, outputs, h)
             optimiser.zero_grad()
-            (data_loss + reg).backward()
+            (fit_loss + reg).backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), GRADIENT_CLIP)
             optimiser.step()
             data_loss_sum += data_loss.item() * len(rows)
             reg_sum += reg.item() * len(rows)
             bar.set_postfix(eq12=f"{data_loss.item():.4f}", reg=f"{reg.item():.4f}")
-        val_rmse = evaluate_rmse(net, data, validation, max(h.batch_size, 64))
+        selection_rmse = evaluate_rmse(net, data, selection, max(h.batch_size, 64))
         record = {"epoch": epoch + 1, "train_loss": data_loss_sum / n_train,
-                  "train_regularisation": reg_sum / n_train, "validation_rmse_m": val_rmse}
+                  "train_regularisation": reg_sum / n_train, "selection_rmse_m": selection_rmse,
+                  "learning_rate": optimiser.param_groups[0]["lr"]}
         history.append(record)
-        if val_rmse < best["rmse"]:
-            best = {"rmse": val_rmse, "epoch": epoch + 1, "state": _state_copy(net)}
+        schedule.step(selection_rmse)
+        if selection_rmse < best["rmse"]:
+            best = {"rmse": selection_rmse, "epoch": epoch + 1, "state": _state_copy(net)}
             bad_epochs = 0
         else:
             bad_epochs += 1
@@ -178,24 +221,36 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
         if settings.progress:
             tqdm.write(f"epoch {epoch + 1}: Eq.12 loss {record['train_loss']:.5f}, "
                        f"regularisation {record['train_regularisation']:.5f}, "
-                       f"validation RMSE {val_rmse * 1e3:.4f} mm"
+                       f"selection RMSE {selection_rmse * 1e3:.4f} mm, "
+                       f"lr {record['learning_rate']:.2g}"
                        + (" (best)" if best["epoch"] == epoch + 1 else ""))
         torch.save({"identity": _identity(settings, data), "net": net.state_dict(),
-                    "optimiser": optimiser.state_dict(), "torch_rng": torch.get_rng_state(),
-                    "history": history, "best": best, "bad": bad_epochs}, checkpoint_path)
+                    "optimiser": optimiser.state_dict(), "schedule": schedule.state_dict(),
+                    "torch_rng": torch.get_rng_state(), "history": history, "best": best,
+                    "bad": bad_epochs}, checkpoint_path)
         if on_epoch is not None:
-            on_epoch(epoch + 1, val_rmse)
+            on_epoch(epoch + 1, selection_rmse)
 
     net.load_state_dict(best["state"])
     net.eval()
     return TrainResult(net=net, best_epoch=int(best["epoch"]),
-                       best_validation_rmse_m=float(best["rmse"]), history=history,
+                       best_selection_rmse_m=float(best["rmse"]), history=history,
                        stopped_early=stopped_early)
+
+
+def _parameter_groups(net: SloshNet, learning_rate: float) -> list[dict[str, Any]]:
+    head = list(net.tuning_head.parameters()) if hasattr(net, "tuning_head") else []
+    ids = {id(p) for p in head}
+    rest = [p for p in net.parameters() if id(p) not in ids]
+    groups: list[dict[str, Any]] = [{"params": rest}]
+    if head:
+        groups.append({"params": head, "lr": learning_rate * TUNING_HEAD_LR})
+    return groups
 
 
 def _analytic_rmse(data: Dataset, split: _Split) -> float:
     """RMSE (m) of the dataset's analytic prediction over the split's valid samples: the figure
-    the validation RMSE of each epoch is to beat."""
+    the selection RMSE of each epoch is to beat."""
     model = torch.as_tensor(data.eta_model[split.indices], device=split.eta.device)
     return math.sqrt(float(_masked_mse(model, split.eta, split.mask)))
 

@@ -1,5 +1,6 @@
 """Hyperparameter search with Optuna over the seed's space (§2.3): layer type, hidden size, layers,
-dropout, learning rate, batch size and the loss weights, with median pruning on the validation RMSE.
+dropout, learning rate, batch size and the loss weights, with median pruning on the selection RMSE
+(the validation split stays unseen: `Dataset.selection_split`).
 
 The study lives in Optuna's storage: an SQLite file by default, or a PostgreSQL URL, where any
 number of processes on any number of machines work on one study at once (Optuna's own distributed
@@ -36,6 +37,7 @@ class TuneSettings:
     max_epochs: int = 30
     patience: int = 5
     decimation: int = 5
+    selection_fraction: float = 0.1
     seed: int = 0
     device: str = "cpu"
     progress: bool = False
@@ -88,25 +90,27 @@ def suggest(trial: optuna.Trial, architecture: Architecture, decimation: int) ->
 
 def tune(settings: TuneSettings, data: Dataset, out_dir: Path) -> optuna.Study:
     """Run this worker's trials on the (possibly shared) study; each trial's model goes to
-    `out_dir/trial-<number>/model.onnx`. The objective is the best validation RMSE (m)."""
+    `out_dir/trial-<number>/model.onnx`. The objective is the best selection RMSE (m)."""
     study = _open_study(settings)
 
     def objective(trial: optuna.Trial) -> float:
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         hyper = suggest(trial, settings.architecture, settings.decimation)
 
-        def report(epoch: int, validation_rmse: float) -> None:
-            trial.report(validation_rmse, epoch)
+        def report(epoch: int, selection_rmse: float) -> None:
+            trial.report(selection_rmse, epoch)
             if trial.should_prune():
-                raise optuna.TrialPruned(f"epoch {epoch}: validation RMSE {validation_rmse:.3g} m")
+                raise optuna.TrialPruned(f"epoch {epoch}: selection RMSE {selection_rmse:.3g} m")
 
         fitted = fit(TrainSettings(settings.architecture, hyper, max_epochs=settings.max_epochs,
-                                   patience=settings.patience, seed=settings.seed,
+                                   patience=settings.patience,
+                                   selection_fraction=settings.selection_fraction,
+                                   seed=settings.seed,
                                    device=settings.device, progress=settings.progress),
                      data, out_dir / f"trial-{trial.number:04d}",
                      name=f"{settings.study}-{trial.number}", on_epoch=report)
         trial.set_user_attr("model", str(fitted.path))
-        return fitted.result.best_validation_rmse_m
+        return fitted.result.best_selection_rmse_m
 
     study.optimize(objective, n_trials=settings.trials)
     return study

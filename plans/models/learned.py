@@ -6,7 +6,8 @@ acceleration history, on a coarse grid (`decimation` controller samples per step
 
 - `tuning`: the network gives per-trajectory scalings of the MSD model (`plans.models.kernel`), and
   η is the analytic model run exactly with them;
-- `residual`: the same, plus a correction Δη from a parallel network;
+- `residual`: the same, plus a correction Δη from a parallel network that reads the acceleration
+  and the tuned model's η (input `eta_tuned`; a graph that takes only `acc` is also accepted);
 - `blackbox`: the network gives η itself.
 
 `LearnedModel.simulate(acc, dt)` has `MSDModel.simulate`'s interface: η (m) for accelerations
@@ -41,7 +42,14 @@ OUTPUTS: dict[str, tuple[str, ...]] = {
     "residual": ("scalings", "delta_eta"),
     "blackbox": ("eta",),
 }
-"""The ONNX graph's outputs per architecture; its one input is "acc" (B, T coarse), m/s²."""
+"""The ONNX graph's outputs per architecture."""
+INPUTS: dict[str, tuple[str, ...]] = {
+    "tuning": ("acc",),
+    "residual": ("acc", "eta_tuned"),
+    "blackbox": ("acc",),
+}
+"""The ONNX graph's inputs per architecture, each (B, T) on the coarse grid: "acc" (m/s²), and
+"eta_tuned" (m), the tuned MSD model's η, which the residual's correction reads."""
 
 
 class ModelCardError(ValueError):
@@ -108,6 +116,10 @@ class LearnedModel:
         if outputs != OUTPUTS[card.architecture]:
             raise ModelCardError(f"{source}: a {card.architecture} model has outputs "
                                  f"{OUTPUTS[card.architecture]}, this one {outputs}")
+        self.inputs = tuple(i.name for i in session.get_inputs())
+        if self.inputs not in (INPUTS[card.architecture], ("acc",)):
+            raise ModelCardError(f"{source}: a {card.architecture} model has inputs "
+                                 f"{INPUTS[card.architecture]}, this one {self.inputs}")
 
     @classmethod
     def load(cls, path: str | Path, *, tank: Tank | None = None, fluid: Fluid | None = None,
@@ -138,12 +150,23 @@ class LearnedModel:
         return {"source": self.source, **self.card.model_dump(mode="json", by_alias=True)}
 
     def network(self, acc: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
-        """The ONNX graph's raw outputs for accelerations `acc` (B, T) on the controller grid."""
+        """The ONNX graph's raw outputs for accelerations `acc` (B, T) on the controller grid,
+        and for the residual also "eta_tuned" (m, B × T): the tuned model's η it corrects."""
         coarse = decimate(acc, self.card.decimation, np).astype(np.float32)
-        values = self.session.run(None, {"acc": coarse})
-        names = OUTPUTS[self.card.architecture]
-        return {name: np.asarray(value, dtype=np.float64)
-                for name, value in zip(names, values, strict=True)}
+        if "eta_tuned" not in self.inputs:
+            values = self.session.run(None, {"acc": coarse})
+            return {name: np.asarray(value, dtype=np.float64)
+                    for name, value in zip(OUTPUTS[self.card.architecture], values, strict=True)}
+        # Two passes: the scalings (which read only the acceleration) make the tuned η, which
+        # the correction then reads.
+        feeds = {"acc": coarse, "eta_tuned": np.zeros_like(coarse)}
+        (scalings,) = self.session.run(["scalings"], feeds)
+        scalings = np.asarray(scalings, dtype=np.float64)
+        tuned = simulate_scaled(self.analytic, acc, _scalings(scalings), self.card.dt, np)
+        feeds["eta_tuned"] = decimate(tuned, self.card.decimation, np).astype(np.float32)
+        (delta,) = self.session.run(["delta_eta"], feeds)
+        return {"scalings": scalings, "delta_eta": np.asarray(delta, dtype=np.float64),
+                "eta_tuned": tuned}
 
     def scalings(self, acc: ArrayLike) -> Scalings | None:
         """Per-trajectory scalings of the MSD model (tuning and residual), else None."""
@@ -163,7 +186,10 @@ class LearnedModel:
         if self.card.architecture == "blackbox":
             eta = upsample(outputs["eta"], factor, n, np)
         else:
-            eta = simulate_scaled(self.analytic, batch, _scalings(outputs["scalings"]), dt, np)
+            eta = outputs.get("eta_tuned")
+            if eta is None:
+                eta = simulate_scaled(self.analytic, batch, _scalings(outputs["scalings"]), dt,
+                                      np)
             if self.card.architecture == "residual":
                 eta = eta + upsample(outputs["delta_eta"], factor, n, np)
         return eta.reshape(shape)
