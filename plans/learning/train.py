@@ -34,11 +34,6 @@ EpochCallback = Callable[[int, float], None]
 
 GRADIENT_CLIP = 1.0
 """Largest gradient norm of a step: one violent batch must not undo the recurrent weights."""
-TUNING_HEAD_LR = 10.0
-"""The tuning head's learning rate, as a multiple of the network's. Its outputs are a handful of
-per-trajectory constants whose raw values must travel O(1) (a 30 ms delay is 2 logits from the
-initial 5 ms), and Adam moves a weight by about the learning rate per step: at 3e-3 the delay
-took some 700 steps to arrive, and meanwhile everything else fitted the wrong delay."""
 LR_FACTOR = 0.5
 """The learning rate is multiplied by this after `lr_patience` epochs without a better epoch."""
 
@@ -156,7 +151,7 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
     train_split = _Split(data, fit_indices, settings.device)
     selection = _Split(data, selection_indices, settings.device)
     net = build_net(settings, data)
-    optimiser = torch.optim.Adam(_parameter_groups(net, h.learning_rate), lr=h.learning_rate)
+    optimiser = torch.optim.Adam(net.parameters(), lr=h.learning_rate)
     schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimiser, factor=LR_FACTOR, patience=settings.lr_patience)
     scale = float(net.eta_scale)
@@ -236,16 +231,6 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
     return TrainResult(net=net, best_epoch=int(best["epoch"]),
                        best_selection_rmse_m=float(best["rmse"]), history=history,
                        stopped_early=stopped_early)
-
-
-def _parameter_groups(net: SloshNet, learning_rate: float) -> list[dict[str, Any]]:
-    head = list(net.tuning_head.parameters()) if hasattr(net, "tuning_head") else []
-    ids = {id(p) for p in head}
-    rest = [p for p in net.parameters() if id(p) not in ids]
-    groups: list[dict[str, Any]] = [{"params": rest}]
-    if head:
-        groups.append({"params": head, "lr": learning_rate * TUNING_HEAD_LR})
-    return groups
 
 
 def _analytic_rmse(data: Dataset, split: _Split) -> float:
