@@ -87,8 +87,21 @@ class RobotSection(BaseModel):
     home_pose_mm_deg: tuple[float, float, float, float, float, float] | None = Field(
         default=None, description="pose positions are measured from (XYZOAT mm/deg); "
                                   "None: the pose at start-up")
+    actuation_delay_s: float | None = Field(
+        default=None, ge=0, le=0.25, allow_inf_nan=False,
+        description="how long after a setpoint is sent the arm follows it (s); a trial's "
+                    "prediction is stamped with the delay its own recording measures, and "
+                    "with this when it cannot; None: motion.buffer_depth × limits.dt + "
+                    "DEFAULT_SERVO_LAG_S")
     motion: RobotConfig = RobotConfig()
     emulator: EmulatorConfig = EmulatorConfig()
+
+
+DEFAULT_SERVO_LAG_S = 0.022
+"""What the arm adds (s) to `buffer_depth` cycles of RTC FIFO, as measured on the twin: 54 ms
+in all with its 8-sample FIFO, i.e. its servo's 2ζ/ω = 26.5 ms less the part of a cycle by which
+the first sample waits less than the FIFO's full time. The lab's own is calibrated from
+`labd results` (README, "Actuation delay")."""
 
 
 class SchedulerConfig(BaseModel):
@@ -204,6 +217,12 @@ class Settings(BaseSettings):
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         # The file's values arrive as init arguments; the environment must still win over them.
         return env_settings, init_settings
+
+    def actuation_delay(self) -> float:
+        """`robot.actuation_delay_s`, or its default: the RTC FIFO's time plus the servo lag."""
+        if self.robot.actuation_delay_s is not None:
+            return self.robot.actuation_delay_s
+        return self.robot.motion.buffer_depth * self.limits.dt + DEFAULT_SERVO_LAG_S
 
     def msd_model(self) -> MSDModel:
         """The analytical model of the configured tank and fluid."""

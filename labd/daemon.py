@@ -119,6 +119,7 @@ def _trial_context(settings: Settings, station: Station, recorder: Recorder,
         pump=pump, settle_monitor=monitor, disk=_disk_budget(settings),
         images=settings.recorder.images, vision_roi_offset=_vision_offset(settings),
         learned=learned, simulated=settings.simulated,
+        actuation_delay_s=settings.actuation_delay(),
         calibration=(station.extractor.calibration.model_dump(mode="json")
                      if station.extractor.calibration is not None else None))
 

@@ -135,6 +135,23 @@ def test_a_bad_value_names_the_file_and_the_key_without_pydantic_noise(
     assert "pydantic" not in err and "errors.pydantic.dev" not in err and "Settings" not in err
 
 
+def test_the_actuation_delay_defaults_to_the_fifo_plus_the_servo_lag(tmp_path: Path,
+                                                                    capsys) -> None:
+    from labd.config import DEFAULT_SERVO_LAG_S
+
+    simulated = load_settings()
+    assert simulated.actuation_delay() == pytest.approx(8 * 0.004 + DEFAULT_SERVO_LAG_S)
+    config = tmp_path / "labd.toml"
+    config.write_text("[robot.motion]\nbuffer_depth = 2\n")
+    assert load_settings(config).actuation_delay() == pytest.approx(0.008 + DEFAULT_SERVO_LAG_S)
+    config.write_text("[robot]\nactuation_delay_s = 0.041\n")
+    assert load_settings(config).actuation_delay() == 0.041
+    config.write_text("[robot]\nactuation_delay_s = 0.3\n")
+    assert run("config", "check", str(config)) == 2
+    err = capsys.readouterr().err
+    assert "robot.actuation_delay_s" in err and "0.25" in err
+
+
 def test_a_recipe_file_that_is_not_json_names_the_file_and_the_line(tmp_path: Path) -> None:
     path = tmp_path / "broken.json"
     path.write_text('{"schema": "labd.recipe/1",\n "name": "x",\n oops}\n')

@@ -240,8 +240,10 @@ def test_recovered_file_says_what_was_missing(recorded, tmp_path: Path, capsys) 
     assert _read(out)["name"] == ["rt-trap"]
 
 
-def _copy_with_tank(source: Path, target: Path, length: float) -> None:
-    """The trial file rewritten with another tank length in its config record."""
+def _copy(source: Path, target: Path, *, edit: dict[str, Any] | None = None,
+          model_shift_ns: int = 0) -> None:
+    """The trial file rewritten: `edit` maps a metadata record's name to a function of its
+    values, and the `/model/eta` messages move by `model_shift_ns`."""
     with source.open("rb") as f, target.open("wb") as out:
         reader = make_reader(f)
         writer = Writer(out)
@@ -256,15 +258,65 @@ def _copy_with_tank(source: Path, target: Path, length: float) -> None:
             channels[channel.id] = writer.register_channel(
                 channel.topic, channel.message_encoding, schemas[channel.schema_id])
         for _, channel, message in reader.iter_messages():
-            writer.add_message(channels[channel.id], message.log_time, message.data,
-                               message.publish_time, message.sequence)
+            shift = model_shift_ns if channel.topic == MODEL_ETA else 0
+            writer.add_message(channels[channel.id], message.log_time + shift, message.data,
+                               message.publish_time + shift, message.sequence)
         for record in reader.iter_metadata():
             values = dict(record.metadata)
-            if record.name == metadata.CONFIG:
-                tank = json.loads(values["tank"])
-                values["tank"] = json.dumps({**tank, "length": length})
+            if edit and record.name in edit:
+                values = edit[record.name](values)
             writer.add_metadata(record.name, values)
         writer.finish()
+
+
+def _copy_with_tank(source: Path, target: Path, length: float) -> None:
+    """The trial file rewritten with another tank length in its config record."""
+    def tank(values: dict[str, str]) -> dict[str, str]:
+        return {**values, "tank": json.dumps({**json.loads(values["tank"]), "length": length})}
+
+    _copy(source, target, edit={metadata.CONFIG: tank})
+
+
+def _copy_as_older_recording(source: Path, target: Path) -> float:
+    """The trial file as labd wrote it before it measured the actuation delay: the prediction
+    stamped at the first setpoint and no `details.actuation`; returns the delay (s) removed."""
+    delay = 0.0
+
+    def trial(values: dict[str, str]) -> dict[str, str]:
+        nonlocal delay
+        details = json.loads(values["details"])
+        delay = details.pop("actuation")["delay_s"]
+        return {**values, "details": json.dumps(details)}
+
+    with source.open("rb") as f:
+        row = next(r for r in make_reader(f).iter_metadata() if r.name == metadata.TRIAL)
+    trial(dict(row.metadata))
+    _copy(source, target, edit={metadata.TRIAL: trial}, model_shift_ns=-round(delay * 1e9))
+    return delay
+
+
+def test_an_older_recording_is_aligned_by_the_delay_measured_from_its_feedback(
+        recorded, built, tmp_path: Path, capsys) -> None:
+    """A file recorded before the fix builds into the same rows as the fixed one: its grid
+    moves by the delay measured from its own setpoints and feedback, the same the daemon
+    measured from the same cycles."""
+    order = np.argsort([str(p) for p in recorded["files"]])
+    source = recorded["files"][order[0]]
+    older = tmp_path / source.name
+    delay = _copy_as_older_recording(source, older)
+    assert 0.04 < delay < 0.07
+    out = tmp_path / "older.h5"
+    assert main(["dataset", "build", str(older), "-o", str(out), *LENIENT]) == 0
+    assert "recorded before labd measured the actuation delay: aligned by" in \
+        capsys.readouterr().out
+    again = _read(out)
+    n = int(built["n_valid"][0])
+    assert int(again["n_valid"][0]) == n
+    np.testing.assert_array_equal(again["acc"][0], built["acc"][0])
+    np.testing.assert_allclose(again["s_fb"][0, :n], built["s_fb"][0, :n], atol=1e-6)
+    both = again["mask"][0] & built["mask"][0]
+    assert both.sum() > 0.9 * built["mask"][0].sum()
+    np.testing.assert_allclose(again["eta"][0][both], built["eta"][0][both], atol=1e-6)
 
 
 def test_bad_input_is_refused_and_nothing_existing_is_damaged(recorded, tmp_path: Path,
@@ -312,25 +364,29 @@ def test_reextract_runs_the_current_vision_on_the_recorded_frames(recorded, buil
     np.testing.assert_array_equal(again["acc"], built["acc"])
 
 
-def test_eta_is_the_twins_liquid_driven_by_the_commanded_motion_after_its_latency(
+def test_eta_is_the_twins_liquid_driven_by_the_commanded_motion_with_no_lag(
         recorded, built) -> None:
     """An independent check of the physics: the twin's truth run here on the file's `acc`
-    matches the file's η once shifted by the pipeline's latency (the RTC FIFO, 8 × 4 ms in
-    simulation, and the servo's tracking lag), which the dataset keeps as it was measured."""
+    matches the file's η with no shift left (below one camera frame, on a 0.5 ms grid): the
+    RTC FIFO and the servo's lag (55 ms in simulation) are taken out by the grid, which the
+    daemon stamped with the trial's measured actuation delay."""
     settings = Settings()
     truth = LiquidTruth(settings.msd_model(), settings.twin)
+    lags = np.arange(-0.03, 0.03 + 1e-9, 0.0005)
     for row in range(len(built["name"])):
         n = int(built["n_valid"][row])
         mask = built["mask"][row, :n]
         if mask.sum() < 50:
             continue  # the VM dropped nearly every frame of this trial
         measured = built["eta"][row, :n][mask]
+        t = np.arange(n) * 0.004
+        acc = built["acc"][row, :n].astype(float)
         fits = []
-        for lag in range(0, 31):  # 0 to 120 ms
-            acc = np.concatenate([np.zeros(lag), built["acc"][row, :n - lag].astype(float)])
-            error = measured - truth.simulate(acc, 0.004)[mask]
-            fits.append((float(np.sqrt(np.mean(error**2))), lag * 4))
-        rms, lag_ms = min(fits)
+        for lag in lags:
+            shifted = np.interp(t - lag, t, acc, left=0.0)
+            error = measured - truth.simulate(shifted, 0.004)[mask]
+            fits.append(float(np.sqrt(np.mean(error**2))))
+        best = int(np.argmin(fits))
         peak = float(np.max(np.abs(measured)))
-        assert 16 <= lag_ms <= 100, fits
-        assert rms < 0.15 * peak, (rms, peak, lag_ms)
+        assert abs(lags[best]) < 1 / 180, (lags[best], fits[best])
+        assert fits[best] < 0.15 * peak, (fits[best], peak, lags[best])

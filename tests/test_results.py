@@ -44,7 +44,9 @@ def _fill(journal: Journal, name: str = "night") -> None:
             metrics={"mae": mae, "rmse": rmse, "max_error": max_error, "p2p_ratio": p2p},
             file_path=f"/data/{name}/t{i}.mcap", frame_drops=i, stream_jitter_p99_s=1e-4,
             details={"frames": 300 + i, "settle": {"mode": "camera", "waited_s": 2.5},
-                     "mirrored": bool(i % 2)}))
+                     "mirrored": bool(i % 2),
+                     "actuation": {"delay_s": 0.054 + i * 1e-3, "measured": i != 2,
+                                   "fit_error_m": 2e-4 if i != 2 else None}}))
     claimed = journal.claim_next()
     assert claimed is not None
     journal.finish(claimed.item_id, TrialResult(status="failed", started_at=2000.0,
@@ -71,7 +73,10 @@ def test_lines_and_table1_from_the_journal(tmp_path: Path) -> None:
         assert first.mae_m == FIGURES[0][0] and first.p2p_percent == FIGURES[0][3]
         assert first.frames == 300 and first.settle_wait_s == 2.5 and first.mirrored is False
         assert first.file == "/data/night/t0.mcap" and len(first.recipe_sha256) == 64
+        assert first.actuation_delay_s == 0.054 and first.actuation_measured is True
+        assert lines[2].actuation_measured is False  # the configured fallback
         assert lines[3].state == "failed" and lines[3].mae_m is None
+        assert lines[3].actuation_delay_s is None and lines[3].actuation_measured is None
         assert lines[3].kind == "trapezoid"
         [table] = summaries(lines)
         assert table.trials == 4 and table.states == {"done": 3, "failed": 1}
@@ -97,9 +102,12 @@ def test_cli_formats_work_on_a_stopped_daemons_journal(tmp_path: Path, capsys) -
     assert main([*argv, "--format", "csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
     assert len(rows) == 8 and rows[1]["rmse_m"] == str(FIGURES[1][1])
+    assert rows[1]["actuation_delay_s"] == "0.055" and rows[1]["actuation_measured"] == "True"
     assert main([*argv, "second"]) == 0
     text = capsys.readouterr().out
     assert "cyc-0" in text and "campaign second" in text and "1.4 ±  1.8" in text
+    assert "delay ms" in text and " 54.0 " in text and " 56.0* " in text
+    assert "* delay not measurable on the trial" in text
     mean, std = _expected_table()["rmse"]
     assert f"{mean:8.2f} ± {std:6.2f}" in text
 

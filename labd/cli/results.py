@@ -115,13 +115,20 @@ def _iterations(lines: Sequence[TrialLine]) -> list[str]:
     return out
 
 
+def _delay(line: TrialLine) -> str:
+    """The actuation delay in ms; a `*` marks the configured fallback (not measured)."""
+    if line.actuation_delay_s is None:
+        return "-"
+    return f"{line.actuation_delay_s * 1e3:.1f}{'' if line.actuation_measured else '*'}"
+
+
 def render(lines: Sequence[TrialLine], tables: Sequence[CampaignSummary]) -> str:
     """The trial table and, per campaign, Table 1 beside the seed's."""
     if not lines:
         return "no trials recorded (for these campaigns and dates)"
     header = (f"{'trial':<26} {'kind':<16} {'state':<11} {'dur s':>6} {'η meas':>7} "
               f"{'η pred':>7} {'MAE':>6} {'RMSE':>6} {'max':>6} {'P2P %':>6} {'frames':>6} "
-              f"{'drops':>5} {'p99 ms':>7} {'settle s':>8}  file")
+              f"{'drops':>5} {'p99 ms':>7} {'settle s':>8} {'delay ms':>8}  file")
     units = f"{'':<61}{'mm':>7} {'mm':>7} {'mm':>6} {'mm':>6} {'mm':>6}"
     out = [header, units]
     for line in lines:
@@ -133,7 +140,11 @@ def render(lines: Sequence[TrialLine], tables: Sequence[CampaignSummary]) -> str
             f"{_mm(line.max_error_m):>6} {_num(line.p2p_percent, '.1f'):>6} "
             f"{_num(line.frames, 'd'):>6} {_num(line.frame_drops, 'd'):>5} "
             f"{_num(None if line.stream_p99_s is None else line.stream_p99_s * 1e3, '.3f'):>7} "
-            f"{_num(line.settle_wait_s, '.2f'):>8}  {file}")
+            f"{_num(line.settle_wait_s, '.2f'):>8} {_delay(line):>8}  {file}")
+    if any(line.actuation_delay_s is not None and not line.actuation_measured
+           for line in lines):
+        out.append("* delay not measurable on the trial (too short or small a motion): "
+                   "the configured robot.actuation_delay_s")
     out += _iterations(lines)
     for table in tables:
         states = ", ".join(f"{k} {v}" for k, v in sorted(table.states.items()))

@@ -2,7 +2,12 @@
 
 The grid is the trial's own: sample k is setpoint k, at the time the model's prediction
 (`/model/eta`, written one per sample from the first setpoint on) puts it, and it runs through
-the settle time. On it:
+the settle time. The daemon stamps that prediction where the arm moves, its actuation delay
+after the first setpoint (`labd.scheduler.actuation`), so the commanded acceleration and the
+measured η are on the same motion. A recording made before labd measured that delay (its trial
+row has no `details.actuation`) stamped it at the first setpoint: its grid is moved by the delay
+measured here from its setpoints and feedback (`plans.delay.trial_delay`), or, when the motion
+is too short for that, by the default of its recorded config, and a note says so. On it:
 
 - `acc`, `s_cmd`, `v_cmd` are the `/robot/setpoint` messages, sample for sample (after the last
   setpoint the arm is at rest: a = v = 0, s held);
@@ -33,10 +38,12 @@ from mcap.reader import make_reader
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
+from labd.config import DEFAULT_SERVO_LAG_S
 from labd.datasets.splits import recipe_hash
 from labd.datasets.trial import TrialInfo, TrialSeries
 from labd.recorder import metadata, topics
 from labd.vision.config import VisionConfig
+from plans.delay import trial_delay
 from plans.kinds import family_of, kind_of
 from plans.models import Fluid, Tank
 from plans.recipe import Limits, Recipe
@@ -160,7 +167,14 @@ def _assemble(path: Path, records: dict[str, dict[str, Any]],
         return Skipped(source, "no setpoints", "setpoint sequence numbers are not contiguous",
                        notes, size)
     dt = limits.dt
+    axis = np.asarray(config["robot"]["motion"]["axis"], dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
     grid = _grid(messages, setpoints, recipe, dt)
+    if "actuation" not in (trial.get("details") or {}):
+        delay, how = _older_recording_delay(messages, setpoints, config, axis, dt)
+        grid = grid + round(delay * 1e9)
+        notes = (*notes, f"recorded before labd measured the actuation delay: aligned by "
+                         f"{delay * 1e3:.1f} ms ({how})")
     n = grid.size
     acc, s_cmd, v_cmd = (_held([m[key] for m in setpoints], n, hold=key == "s")
                          for key in ("a", "s", "v"))
@@ -175,9 +189,7 @@ def _assemble(path: Path, records: dict[str, dict[str, Any]],
         return Skipped(source, "holes", f"{missing.mean():.1%} of samples missing, longest gap "
                        f"{longest:.3f} s (limits {quality.max_missing:.0%}, "
                        f"{quality.max_gap_s:g} s)", notes, size)
-    axis = np.asarray(config["robot"]["motion"]["axis"], dtype=np.float64)
-    s_fb = _feedback_on_grid(grid, messages[topics.ROBOT_FEEDBACK], setpoints[0]["pose"],
-                             axis / np.linalg.norm(axis))
+    s_fb = _feedback_on_grid(grid, messages[topics.ROBOT_FEEDBACK], setpoints[0]["pose"], axis)
     events = Counter(m["kind"] for _, m in messages[topics.TRIAL_EVENT])
     kind = kind_of(recipe)
     info = TrialInfo(
@@ -211,6 +223,24 @@ def _grid(messages: dict[str, list[tuple[int, Any]]], setpoints: list[dict[str, 
     start = min(t for t, m in messages[topics.ROBOT_SETPOINT] if m["seq"] == setpoints[0]["seq"])
     count = len(setpoints) + round(recipe.settle_s / dt)
     return start + np.round(np.arange(count) * dt * 1e9).astype(np.int64)
+
+
+def _older_recording_delay(messages: dict[str, list[tuple[int, Any]]],
+                           setpoints: list[dict[str, Any]], config: dict[str, Any],
+                           axis: FloatArray, dt: float) -> tuple[float, str]:
+    """The actuation delay (s) of a trial recorded before the daemon measured it, and how it
+    was found: from the file's setpoints and feedback, else the recorded config's default."""
+    first_ns = min(t for t, m in messages[topics.ROBOT_SETPOINT]
+                   if m["seq"] == setpoints[0]["seq"])
+    times, s_fb = _feedback_along(messages[topics.ROBOT_FEEDBACK], setpoints[0]["pose"], axis)
+    fit = trial_delay(first_ns, np.array([m["s"] for m in setpoints]), dt, times, s_fb)
+    if fit is not None:
+        return fit.delay_s, "measured from its setpoints and feedback"
+    robot = config["robot"]
+    if robot.get("actuation_delay_s") is not None:
+        return float(robot["actuation_delay_s"]), "its robot.actuation_delay_s"
+    return (robot["motion"]["buffer_depth"] * dt + DEFAULT_SERVO_LAG_S,
+            "the default for its RTC buffer depth")
 
 
 def _held(values: list[float], n: int, *, hold: bool) -> FloatArray:
@@ -288,9 +318,15 @@ def _feedback_on_grid(grid: NDArray[np.int64], feedback: list[tuple[int, Any]],
     held beyond them."""
     if not feedback:
         return np.full(grid.size, np.nan)
+    times, s = _feedback_along(feedback, start_pose, axis)
+    return np.interp((grid - grid[0]) / 1e9, (times - grid[0]) / 1e9, s)
+
+
+def _feedback_along(feedback: list[tuple[int, Any]], start_pose: dict[str, float],
+                    axis: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
+    """The feedback's log times (ns) and positions along the axis (m) from the start pose."""
     rows = sorted(feedback, key=lambda tm: tm[0])
     origin = np.array([start_pose["x_mm"], start_pose["y_mm"], start_pose["z_mm"]])
     times = np.array([t for t, _ in rows], dtype=np.int64)
     xyz = np.array([[m["pose"]["x_mm"], m["pose"]["y_mm"], m["pose"]["z_mm"]] for _, m in rows])
-    s = (xyz - origin) @ axis / 1000.0
-    return np.interp((grid - grid[0]) / 1e9, (times - grid[0]) / 1e9, s)
+    return times, (xyz - origin) @ axis / 1000.0

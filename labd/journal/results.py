@@ -4,11 +4,11 @@ A *trial* here is one result row (one attempt of one queue item). Its line joins
 its item, campaign and recipe: the recipe's name, sha256 and profile kind (from the recipe's
 meta, read inside SQLite so the samples never leave the file), the peaks and the seed's metrics
 (MAE, RMSE, max error in m, P2P in %), the camera's frames and drops, the stream's p99 period
-error and the settle wait (s), and for a learning campaign's run its iteration, the limit it
-was planned for and what the loop did next. A campaign's summary is the mean ± std over its
-finished (`done`) trials of each metric, for every model whose figures the trials carry
-(`analytic` today; a learned model's figures ride in `metrics` under its name), with the seed's
-Table 1 beside.
+error, the settle wait and the actuation delay the prediction was stamped with (s), and for a
+learning campaign's run its iteration, the limit it was planned for and what the loop did next.
+A campaign's summary is the mean ± std over its finished (`done`) trials of each metric, for
+every model whose figures the trials carry (`analytic` today; a learned model's figures ride
+in `metrics` under its name), with the seed's Table 1 beside.
 
 `labd results` and the API's `results.list` / `results.summary` both use these, so they give the
 same fields. Everything reads in one snapshot, so it works against a running daemon's journal
@@ -57,6 +57,10 @@ class TrialLine(BaseModel):
     frame_drops: int | None
     stream_p99_s: float | None
     settle_wait_s: float | None
+    actuation_delay_s: float | None = Field(
+        description="how long after its setpoints the arm moved, as the prediction was stamped")
+    actuation_measured: bool | None = Field(
+        description="the delay was measured on the trial; False: the configured fallback")
     mirrored: bool | None
     file: str | None
     started_at: float | None
@@ -90,7 +94,9 @@ SELECT r.id, r.item_id, i.campaign_id, c.name, i.trial_index, r.attempt, rc.name
        r.peak_eta_predicted_m, r.metrics, json_extract(r.row, '$.details.frames'),
        r.frame_drops, r.stream_jitter_p99_s, json_extract(r.row, '$.details.settle.waited_s'),
        json_extract(r.row, '$.details.mirrored'), r.file_path, r.started_at, r.finished_at,
-       li.iteration, li.planned_limit_m, li.action
+       li.iteration, li.planned_limit_m, li.action,
+       json_extract(r.row, '$.details.actuation.delay_s'),
+       json_extract(r.row, '$.details.actuation.measured')
 FROM results r
 JOIN items i ON i.id = r.item_id
 JOIN campaigns c ON c.id = i.campaign_id
@@ -166,7 +172,8 @@ def _line(row: Sequence[Any]) -> TrialLine:
         frames=row[14], frame_drops=row[15], stream_p99_s=row[16], settle_wait_s=row[17],
         mirrored=None if row[18] is None else bool(row[18]), file=row[19], started_at=row[20],
         finished_at=row[21], models=models, learn_iteration=row[22], planned_limit_m=row[23],
-        learn_action=row[24])
+        learn_action=row[24], actuation_delay_s=row[25],
+        actuation_measured=None if row[26] is None else bool(row[26]))
 
 
 def _models(metrics: dict[str, Any]) -> dict[str, dict[str, float | None]]:

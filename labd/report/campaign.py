@@ -148,6 +148,8 @@ def line_from_file(trial_file: TrialFile, index: int, campaign: str,
         frames=details.get("frames"), frame_drops=row.get("frame_drops"),
         stream_p99_s=row.get("stream_jitter_p99_s"),
         settle_wait_s=(details.get("settle") or {}).get("waited_s"),
+        actuation_delay_s=(details.get("actuation") or {}).get("delay_s"),
+        actuation_measured=(details.get("actuation") or {}).get("measured"),
         mirrored=details.get("mirrored"),
         file=None if trial_file.path is None else str(trial_file.path),
         started_at=row.get("started_at"), finished_at=row.get("finished_at"), models=models)

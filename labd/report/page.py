@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
+from labd.journal.results import TrialLine
 from labd.report import figures
 from labd.report.campaign import CampaignReport, Incident, Trial
 from labd.report.trial_file import FileState
@@ -278,11 +279,20 @@ class Page:
         facts = (f"<p>peak η measured {_mm(line.peak_eta_measured_m)} mm, predicted "
                  f"{_mm(line.peak_eta_predicted_m)} mm; frames {_num(line.frames, 'd')}, "
                  f"drops {_num(line.frame_drops, 'd')}; stream p99 {_num(p99, '.3f')} ms; "
-                 f"settle wait before it {_num(line.settle_wait_s, '.2f')} s.</p>")
+                 f"settle wait before it {_num(line.settle_wait_s, '.2f')} s.{_delay(line)}</p>")
         error = trial.file.trial_row.get("error")
         reason = f"<p><b>Reason:</b> {_e(error)}</p>" if error else ""
         table = f"<table>{head}{rows}</table>" if rows else ""
         return facts + reason + table
+
+
+def _delay(line: TrialLine) -> str:
+    """Where the prediction was put: the arm's actuation delay after the first setpoint."""
+    if line.actuation_delay_s is None:
+        return ""
+    how = "measured on the trial" if line.actuation_measured else "configured"
+    return (f" Predictions start {line.actuation_delay_s * 1e3:.1f} ms after the first setpoint"
+            f" ({how} actuation delay).")
 
 
 _CAPTIONS = {

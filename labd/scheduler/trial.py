@@ -29,6 +29,7 @@ from labd.recorder import Recorder, topics
 from labd.recorder.modes import FrameSelector, ImageRecording
 from labd.recorder.trial import RecorderError, TrialRecording
 from labd.scheduler import active_settle
+from labd.scheduler.actuation import MotionTrace
 from labd.scheduler.capture import TrialCapture
 from labd.scheduler.disk import DiskBudget, DiskError, disk_failure_reason, salvage
 from labd.scheduler.frames import FramePump
@@ -116,6 +117,7 @@ class TrialContext:
     last_motion_end_ns: int | None = None
     learned: LearnedModel | None = None  # predicts beside the analytic model (`model.learned`)
     simulated: bool = False  # the twin stands in for the station: active settling is on by default
+    actuation_delay_s: float = 0.0  # stamps the prediction when a trial cannot measure its own
 
 
 @dataclass
@@ -147,6 +149,7 @@ class TrialRunner:
     _run: MotionRun | None = None
     _abort: _Abort | None = None
     _tail: asyncio.Event = field(default_factory=asyncio.Event)
+    _trace: MotionTrace = field(default_factory=MotionTrace)
 
     def abort(self, reason: str, *, requeue: bool) -> None:
         """Controlled stop: the stream stops, the file is closed, the trial is `aborted`."""
@@ -332,6 +335,7 @@ class TrialRunner:
                       recording: TrialRecording) -> RunResult:
         ctx = self.ctx
         s, v, a = recipe.arrays
+        self._trace = MotionTrace(start_m=ctx.geometry.along(start_pose), cycle_s=recipe.dt)
         self._run = ctx.robot.run(recipe, start_pose, plan)
         if self._abort is not None:
             self._run.abort()
@@ -356,6 +360,8 @@ class TrialRunner:
             recording.setpoint(fb.t_ns, topics.Setpoint(
                 seq=fb.seq, s=float(s[i]), v=float(v[i]), a=float(a[i]),
                 pose=_pose_message(fb.target)))
+            self._trace.command(fb.t_ns, float(s[i]))
+        self._trace.feedback(fb.t_ns, self.ctx.geometry.along(fb.actual_pose))
         recording.feedback(fb.t_ns, topics.Feedback(
             pose=_pose_message(fb.actual_pose), buffer_length=fb.buffer_length,
             rtc_switch=fb.rtc_switch, error_code=fb.error_code,
@@ -368,10 +374,13 @@ class TrialRunner:
         ctx = self.ctx
         sent = result.samples_sent if result is not None else 0
         _, _, a = recipe.arrays
-        if result is not None and result.send_times_ns.size:
-            start_ns = int(result.send_times_ns[0])
-        else:
-            start_ns = time.monotonic_ns()
+        # The prediction starts where the arm starts moving, `actuation.delay_s` after the
+        # cycle that sent the first setpoint, not when it was sent.
+        actuation = self._trace.actuation(ctx.actuation_delay_s)
+        details["actuation"] = actuation.detail()
+        first_ns = self._trace.first_command_ns
+        start_ns = (time.monotonic_ns() if first_ns is None
+                    else first_ns + round(actuation.delay_s * 1e9))
         commanded = a[:max(sent, 1)]
         prediction = predict(ctx.model, commanded, recipe.dt, start_ns, recipe.settle_s)
         series = {"analytic": prediction.eta_m.tolist()}

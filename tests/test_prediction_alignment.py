@@ -1,0 +1,84 @@
+"""The recorded prediction and the measured η are on the same motion: through the real simulated
+daemon, with a twin whose liquid is the analytic model itself (no transport delay, no mismatch),
+the best lag between `/model/eta` and `/slosh/eta` in each MCAP file is below one camera frame,
+and the delay the trial recorded is the RTC FIFO's plus the emulated servo's lag."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from numpy.typing import NDArray
+
+from drivers.kawasaki.emulator import EmulatorConfig
+from labd.config import SIM_BUFFER_DEPTH
+from labd.recorder.topics import MODEL_ETA, SLOSH_ETA
+from plans import profiles
+from tests.daemon_helpers import QUICK_POLICY, item_states, running, wait_for
+
+pytestmark = pytest.mark.slow
+
+FRAME_S = 1 / 180
+IDENTITY_TWIN = {"LABD_TWIN__DELAY_S": "0", "LABD_TWIN__DAMPING_SCALE": "1",
+                 "LABD_TWIN__GAIN_SCALE": "1", "LABD_TWIN__HARDENING": "0",
+                 "LABD_TWIN__CREST_ASYMMETRY": "0"}
+
+
+def aligned_series(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                        NDArray[np.float64], NDArray[np.float64]]:
+    """From a trial file: the measured frames' times (s from the prediction's start) and η (m),
+    over the prediction's span less 0.1 s at either end, and the prediction's times and η."""
+    series: dict[str, list[tuple[int, dict]]] = {MODEL_ETA: [], SLOSH_ETA: []}
+    with path.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=list(series)):
+            series[channel.topic].append((message.log_time, json.loads(message.data)))
+    model = sorted(series[MODEL_ETA], key=lambda tm: tm[0])
+    t_model = np.array([t for t, _ in model], dtype=np.int64)
+    frames = [(t, m["eta_m"]) for t, m in series[SLOSH_ETA] if m["ok"]]
+    t_frames = np.array([t for t, _ in frames], dtype=np.int64)
+    inside = (t_frames >= t_model[0] + 100_000_000) & (t_frames <= t_model[-1] - 100_000_000)
+    assert np.count_nonzero(inside) > 100, "the camera delivered too few frames to compare"
+    return ((t_frames[inside] - t_model[0]) / 1e9, np.array([e for _, e in frames])[inside],
+            (t_model - t_model[0]) / 1e9, np.array([m["analytic"] for _, m in model]))
+
+
+def best_lag_s(trials: list[tuple[NDArray[np.float64], ...]]) -> float:
+    """The one shift τ (s) of the predictions that best fits the measured frames of all
+    `trials` together, on a 0.5 ms grid over ±0.1 s (τ > 0: the measurement lags)."""
+    lags = np.arange(-0.1, 0.1 + 1e-9, 0.0005)
+    sse = [sum(float(np.sum((eta - np.interp(t - lag, t_model, predicted)) ** 2))
+               for t, eta, t_model, predicted in trials) for lag in lags]
+    return float(lags[int(np.argmin(sse))])
+
+
+def test_prediction_and_measurement_are_aligned_in_the_recorded_files(tmp_path: Path) -> None:
+    recipes = [profiles.cycloidal(0.1, 0.6, name="al-cyc", settle_s=1.0),
+               profiles.trapezoid(-0.12, 0.8, name="al-trap", settle_s=1.0),
+               profiles.poly345(0.12, 0.7, name="al-345", settle_s=1.0)]
+    with running(tmp_path, **IDENTITY_TWIN) as (daemon, client):
+        ids = client.add(recipes=recipes, name="align", policy=QUICK_POLICY)["item_ids"]
+        wait_for(lambda: set(item_states(client, ids)) <= {"done", "failed", "aborted"}, 300,
+                 "the campaign", daemon)
+        results = [client.call("queue.get", {"id": i})["results"][-1] for i in ids]
+    # Before the fix the prediction was stamped at the first setpoint's send time and the
+    # measurement lagged it by the whole delay, 55 ms: ten frames.
+    servo = EmulatorConfig()
+    servo_lag = 2 * servo.servo_damping / (2 * np.pi * servo.servo_bandwidth_hz)  # 26.5 ms
+    fifo = SIM_BUFFER_DEPTH * 0.004  # 32 ms
+    trials = []
+    for result in results:
+        assert result["status"] == "done", result
+        actuation = result["details"]["actuation"]
+        assert actuation["measured"] is True
+        # The first sample plays once `depth` have arrived, depth − 1 cycles after it was sent,
+        # and the tick that takes it comes up to a cycle later; then the servo's lag.
+        assert actuation["delay_s"] == pytest.approx(fifo - 0.002 + servo_lag, abs=0.006), \
+            actuation
+        trials.append(aligned_series(Path(result["file_path"])))
+    for trial in trials:
+        assert np.max(np.abs(trial[1])) > 1e-3  # the move really sloshed
+        assert abs(best_lag_s([trial])) < 3 * FRAME_S
+    assert abs(best_lag_s(trials)) < FRAME_S
