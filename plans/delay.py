@@ -28,9 +28,9 @@ MIN_STROKE_M = 1e-3
 """A motion whose commanded position never leaves ±1 mm of its start says too little."""
 MIN_DURATION_S = 0.1
 """A motion shorter than 0.1 s (25 samples at 4 ms) says too little."""
-MAX_RELATIVE_RESIDUAL = 0.05
-"""The fit's mean absolute residual, as a fraction of the fed-back motion's mean absolute
-deviation, beyond which the fit is poor."""
+MAX_RELATIVE_RESIDUAL = 0.02
+"""The fit's median absolute residual, as a fraction of the commanded stroke, beyond which the
+fit is poor (the median, so that late readings do not fail it)."""
 FEEDBACK_AGE_CYCLES = 0.5
 """How old a fed-back position is, on average, when it is stamped (controller cycles): the
 controller publishes its cyclic data once a cycle and the streamer reads it once a cycle at an
@@ -41,7 +41,8 @@ _COARSE_STEP_S = 0.0005
 
 @dataclass(frozen=True)
 class DelayFit:
-    """The fitted delay (s), the fit's mean absolute residual (m), and the commanded stroke (m)."""
+    """The fitted delay (s), the fit's median absolute residual (m), and the commanded stroke
+    (m)."""
 
     delay_s: float
     residual_m: float
@@ -84,8 +85,9 @@ def estimate_delay(cmd_times_ns: NDArray[np.int64], s_cmd: FloatArray,
     refined = minimize_scalar(cost, bounds=(low, high), method="bounded",
                               options={"xatol": 1e-6})
     delay = float(refined.x)
-    residual = cost(delay)
-    if residual > MAX_RELATIVE_RESIDUAL * float(np.mean(np.abs(s_fb - np.median(s_fb)))):
+    error = s_fb - np.interp(t_fb - delay, t_cmd, s_cmd)
+    residual = float(np.median(np.abs(error - np.median(error))))
+    if residual > MAX_RELATIVE_RESIDUAL * stroke:
         return None
     return DelayFit(delay_s=delay, residual_m=residual, stroke_m=stroke)
 

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.kawasaki.emulator.servo import Servo
@@ -96,7 +96,7 @@ def test_noisy_feedback_still_gives_the_delay_within_a_millisecond() -> None:
     s_fb = cycloid(seconds(t_fb) - 0.055, 0.1, 0.8) + rng.normal(0.0, 2e-4, t_fb.size)
     fit = estimate_delay(t_cmd, s_cmd, t_fb, s_fb)
     assert fit is not None and fit.delay_s == pytest.approx(0.055, abs=1e-3)
-    assert fit.residual_m == pytest.approx(2e-4 * np.sqrt(2 / np.pi), rel=0.2)  # E|N(0, σ)|
+    assert fit.residual_m == pytest.approx(2e-4 * 0.6745, rel=0.2)  # the median of |N(0, σ)|
 
 
 def test_a_trial_delay_is_on_the_controllers_cadence_not_the_send_times() -> None:
@@ -137,6 +137,7 @@ def test_an_arm_that_does_not_follow_gives_none() -> None:
     assert estimate_delay(t_cmd, s_cmd, t_fb, late) is None
 
 
+@settings(deadline=None, max_examples=60)  # each fit takes ~10 ms: on a loaded VM, more
 @given(delay=st.floats(0.0, 0.2), distance=st.floats(0.005, 0.15),
        duration=st.floats(0.3, 1.5), sign=st.sampled_from([-1.0, 1.0]),
        phase=st.floats(0.0, DT))

@@ -19,7 +19,7 @@ from plans.delay import trial_delay
 @dataclass(frozen=True)
 class Actuation:
     """The delay (s) a trial's prediction is stamped with; `measured` False: the configured
-    fallback; `fit_error_m`: the measurement's mean absolute residual (m)."""
+    fallback; `fit_error_m`: the measurement's median absolute residual (m)."""
 
     delay_s: float
     measured: bool
