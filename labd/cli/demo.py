@@ -83,22 +83,25 @@ def _mm(value: float | None) -> str:
 
 def print_summary(rows: list[dict[str, Any]]) -> None:
     print(f"\n{'trial':<26}{'status':<9}{'dur s':>6}{'η meas':>8}{'η pred':>8}"
-          f"{'MAE':>7}{'RMSE':>7}{'P2P %':>7}{'frames':>7}{'drops':>6}{'jit p99':>9}  file")
+          f"{'MAE':>7}{'RMSE':>7}{'P2P %':>7}{'frames':>7}{'drops':>6}{'jit p99':>9}"
+          f"{'delay':>7}  file")
     print(f"{'':<26}{'':<9}{'':>6}{'mm':>8}{'mm':>8}{'mm':>7}{'mm':>7}{'':>7}{'':>7}{'':>6}"
-          f"{'ms':>9}")
+          f"{'ms':>9}{'ms':>7}")
     for row in rows:
         item, result = row["item"], row["result"]
         metrics = result.get("metrics") or {}
         details = result.get("details") or {}
         p2p = metrics.get("p2p_ratio")
         jitter = result.get("stream_jitter_p99_s")
+        delay = (details.get("actuation") or {}).get("delay_s")
         path = result.get("file_path") or "-"
         print(f"{item['recipe_name'][:25]:<26}{result.get('status', item['state']):<9}"
               f"{item['duration_s']:>6.2f}{_mm(result.get('peak_eta_measured_m')):>8}"
               f"{_mm(result.get('peak_eta_predicted_m')):>8}{_mm(metrics.get('mae')):>7}"
               f"{_mm(metrics.get('rmse')):>7}{'' if p2p is None else f'{p2p:.1f}':>7}"
               f"{details.get('frames', 0):>7}{result.get('frame_drops') or 0:>6}"
-              f"{'' if jitter is None else f'{jitter * 1e3:.3f}':>9}  {Path(path).name}")
+              f"{'' if jitter is None else f'{jitter * 1e3:.3f}':>9}"
+              f"{'' if delay is None else f'{delay * 1e3:.1f}':>7}  {Path(path).name}")
 
 
 def prepare_folder(folder: Path, *, force: bool) -> None:
