@@ -52,7 +52,7 @@ class DelayFit:
 def estimate_delay(cmd_times_ns: NDArray[np.int64], s_cmd: FloatArray,
                    fb_times_ns: NDArray[np.int64], s_fb: FloatArray, *,
                    max_delay_s: float = MAX_DELAY_S) -> DelayFit | None:
-    """The pure delay d in [0, `max_delay_s`] (s) that best maps the commanded positions `s_cmd`
+    """The pure delay d in (0, `max_delay_s`) (s) that best maps the commanded positions `s_cmd`
     (m, at `cmd_times_ns`) onto the fed-back ones `s_fb` (m, at `fb_times_ns`, the same clock),
     resolved well below a sample; None when the motion is too small or too short, or the fit is
     poor or lands on the edge of the range searched."""
@@ -79,9 +79,11 @@ def estimate_delay(cmd_times_ns: NDArray[np.int64], s_cmd: FloatArray,
 
     grid = np.arange(0.0, max_delay_s + _COARSE_STEP_S / 2, _COARSE_STEP_S)
     best = int(np.argmin([cost(d) for d in grid]))
-    if best == grid.size - 1:
-        return None  # the arm lags more than the range searched, or never followed
-    low, high = grid[max(best - 1, 0)], grid[best + 1]
+    if best in (0, grid.size - 1):
+        # On an edge: the arm lags more than the range searched, or never followed, or seems to
+        # follow at once, which no FIFO and servo do (the feedback then says nothing useful).
+        return None
+    low, high = grid[best - 1], grid[best + 1]
     refined = minimize_scalar(cost, bounds=(low, high), method="bounded",
                               options={"xatol": 1e-6})
     delay = float(refined.x)

@@ -135,10 +135,12 @@ def test_an_arm_that_does_not_follow_gives_none() -> None:
     assert estimate_delay(t_cmd, s_cmd, t_fb, rng.normal(0.0, 0.05, t_fb.size)) is None
     late = cycloid(seconds(t_fb) - 0.4, 0.1, 0.8)  # beyond the range searched
     assert estimate_delay(t_cmd, s_cmd, t_fb, late) is None
+    early = cycloid(seconds(t_fb) + 0.01, 0.1, 0.8)  # ahead of its commands: no arm does that
+    assert estimate_delay(t_cmd, s_cmd, t_fb, early) is None
 
 
 @settings(deadline=None, max_examples=60)  # each fit takes ~10 ms: on a loaded VM, more
-@given(delay=st.floats(0.0, 0.2), distance=st.floats(0.005, 0.15),
+@given(delay=st.floats(0.001, 0.2), distance=st.floats(0.005, 0.15),
        duration=st.floats(0.3, 1.5), sign=st.sampled_from([-1.0, 1.0]),
        phase=st.floats(0.0, DT))
 def test_any_pure_delay_in_range_is_recovered(delay: float, distance: float, duration: float,
