@@ -224,27 +224,143 @@ def settling(name: str, truth: LiquidTruth, trials: int) -> None:
                  if active else ""))
 
 
+# ---- the same cases through the simulated daemon ---------------------------------------------
+
+STILL = {"mode": "camera", "threshold_m": 0.0001, "hold_s": 0.5, "timeout_s": 60.0}
+"""The settle rule of the daemon runs: a learning campaign needs the liquid still to within half
+its band (0.125 mm) at each start, and the single-trial runs use the same rule to compare."""
+
+FINAL = {"done", "failed", "aborted", "interrupted", "removed"}
+
+
+class SimulatedDaemon:
+    """`labd run` in simulation, on the twin `config`, with its state in a temporary folder."""
+
+    def __init__(self, config: LiquidTruthConfig, folder: Path, **env: str) -> None:
+        from labd.cli.demo import daemon_environment
+
+        self.folder = folder
+        self.env = {**daemon_environment(folder), **env,
+                    "LABD_TWIN__GAIN_SCALE": str(config.gain_scale),
+                    "LABD_TWIN__FREQUENCY_SCALE": str(config.frequency_scale)}
+
+    def __enter__(self) -> SimulatedDaemon:
+        import subprocess
+
+        from labd.api.client import Client
+        from labd.cli.demo import wait_for_daemon
+
+        with (self.folder / "daemon.log").open("wb") as log:
+            self.process = subprocess.Popen([sys.executable, "-m", "labd", "run"], env=self.env,
+                                            stdout=log, stderr=subprocess.STDOUT)
+        # A learning campaign's first plan is made inside queue.add: a long client timeout.
+        self.client = Client(self.env["LABD_API__ENDPOINT"], timeout_s=120.0)
+        wait_for_daemon(self.client, self.process, 60.0)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        self.client.close()
+        self.process.send_signal(signal.SIGTERM)
+        self.process.wait(60)
+
+    def run(self, params: dict, timeout_s: float = 900.0) -> list[dict]:
+        """Queue `params` (queue.add), wait until every item is final; the campaign's runs."""
+        added = self.client.call("queue.add", params)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            states = {self.client.call("queue.get", {"id": i})["item"]["state"]
+                      for i in added["item_ids"]}
+            if states <= FINAL:
+                break
+            time.sleep(0.5)
+        else:
+            raise TimeoutError(f"campaign {added['campaign_id']} did not finish")
+        lines = self.client.call("results.list", {"campaigns": [added["campaign_id"]]})
+        return lines["trials"]
+
+    def residuals(self, campaign: str) -> list[float]:
+        """A learning campaign's measured residual |η| after the motion (m), per iteration."""
+        import sqlite3
+
+        path = self.folder / "state" / "labd.db"
+        with sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True) as conn:
+            rows = conn.execute("SELECT l.measured_residual_m FROM learn_iterations l JOIN "
+                                "campaigns c ON c.id = l.campaign_id WHERE c.name = ? ORDER BY "
+                                "l.iteration", (campaign,)).fetchall()
+        return [row[0] for row in rows]
+
+
+def _learn(name: str, **learn: object) -> dict:
+    return {"campaign": {"name": name, "policy": {"learn": learn, "settle": STILL}}}
+
+
+def _single(name: str, recipe: Recipe) -> dict:
+    return {"recipes": [recipe.model_dump(mode="json", by_alias=True)], "name": name,
+            "policy": {"settle": STILL}}
+
+
+def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
+                       models: dict) -> None:
+    """The must-show cases on the simulated daemon: the twin's liquid behind the emulated
+    controller, the synthetic camera and the vision pipeline measuring η."""
+    from plans.ocp.learned import plan_on_learned
+
+    problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX)
+    bound = true_bound(truth)
+    learned = {arch: plan_on_learned(problem, model).recipe for arch, model in models.items()}
+    with tempfile.TemporaryDirectory() as folder, \
+            SimulatedDaemon(config, Path(folder)) as daemon:
+        print(f"  through the simulated daemon (settle: |η| < 0.1 mm for 0.5 s); bound "
+              f"{bound:.3f} s")
+        for arch, recipe in learned.items():
+            line = daemon.run(_single(f"on-{arch}", recipe))[-1]
+            print(f"    on {arch:9s}:   {line['duration_s']:.3f} s, measured peak "
+                  f"{line['peak_eta_measured_m'] * 1e3:.2f} mm ({line['state']})")
+        lines = daemon.run(_learn("learn-time", target="time", eta_max=ETA_MAX, trials=5))
+        runs = [line for line in lines if line["learn_iteration"] is not None]
+        first = runs[0]
+        print(f"    analytic:       {first['duration_s']:.3f} s, measured peak "
+              f"{first['peak_eta_measured_m'] * 1e3:.2f} mm (the loop's first trial)")
+        trail = ", ".join(f"{r['duration_s']:.3f} s/{r['peak_eta_measured_m'] * 1e3:.2f} mm"
+                          for r in runs)
+        final = runs[-1]
+        print(f"    learning:       {len(runs)} trials [{trail}] -> {final['learn_action']}; "
+              f"final {final['duration_s'] / bound:.3f}x the bound; later trials max "
+              f"{max((r['peak_eta_measured_m'] for r in runs[1:]), default=0) * 1e3:.2f} mm")
+        daemon.run(_learn("learn-slosh", target="slosh", duration=1.5, eta_max=ETA_MAX,
+                          trials=4))
+        residuals = daemon.residuals("learn-slosh")
+        print(f"    slosh at 1.5 s: analytic residual {residuals[0] * 1e3:.2f} mm (first trial); "
+              f"per trial {', '.join(f'{r * 1e3:.2f}' for r in residuals)} mm; after learning "
+              f"{residuals[-1] * 1e3:.2f} mm ({len(residuals)} trials)")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=50, help="settling campaign length")
     parser.add_argument("--epochs", type=int, default=6, help="training epochs (reduced)")
     parser.add_argument("--count", type=int, default=48, help="training trajectories")
     parser.add_argument("--no-train", action="store_true", help="skip the learned models")
+    parser.add_argument("--daemon", choices=["yes", "no", "only"], default="yes",
+                        help="also run the must-show cases through the simulated daemon")
     args = parser.parse_args()
-    print("bench_closed_loop: the plant is the twin's truth offline (not the daemon); the "
-          "machine is shared and loaded, so times are indicative")
+    print("bench_closed_loop: the plant is the twin's truth offline, then the simulated daemon "
+          "(--daemon); the machine is shared and loaded, so times are indicative")
     for name, config in TWINS.items():
         truth = LiquidTruth(MODEL, config)
         print(f"twin {name}: {config.model_dump(include={'gain_scale', 'frequency_scale'})}")
-        models = {}
-        if not args.no_train:
-            with tempfile.TemporaryDirectory() as folder:
-                models = train_models(config, Path(folder), args.epochs, args.count)
+        with tempfile.TemporaryDirectory() as folder:
+            models = ({} if args.no_train
+                      else train_models(config, Path(folder), args.epochs, args.count))
+            if args.daemon != "only":
                 time_optimal(name, truth, models)
-        else:
-            time_optimal(name, truth, models)
-        slosh(name, truth)
-        settling(name, truth, args.trials)
+            if args.daemon != "no":
+                through_the_daemon(name, config, truth, models)
+        if args.daemon != "only":
+            slosh(name, truth)
+            settling(name, truth, args.trials)
     return 0
 
 

@@ -9,7 +9,7 @@ from functools import cache
 
 import numpy as np
 
-from labd.scheduler.active_settle import enabled, frames_on_grid, settle_actively
+from labd.scheduler.active_settle import LeadBudget, enabled, frames_on_grid, settle_actively
 from labd.scheduler.settle import SettleMonitor
 from plans.campaign import SettleRule
 from plans.models import EXAMPLE_TANK, MSDModel
@@ -67,7 +67,7 @@ async def test_a_trusted_estimate_runs_a_damping_move_back_to_the_pose() -> None
     _sloshing_frames(monitor, end, 0.3)
     outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
                                     robot=robot, pose=HOME, last_motion_end_ns=end,
-                                    lead_s=LEAD_S)
+                                    lead=LeadBudget(ceiling_s=LEAD_S))
     assert outcome.damped, outcome.reason
     assert robot.runs == ["damping"] and outcome.move_s > 0
     assert robot.position.distance_to(HOME) < 1e-9  # back where it started
@@ -80,7 +80,7 @@ async def test_when_the_camera_goes_silent_the_scheduler_falls_back_to_waiting()
     _sloshing_frames(monitor, end, 0.3, silent_after=8)
     outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
                                     robot=robot, pose=HOME, last_motion_end_ns=end,
-                                    lead_s=LEAD_S)
+                                    lead=LeadBudget(ceiling_s=LEAD_S))
     assert not outcome.damped and "camera silent" in outcome.reason
     assert robot.runs == []
 
@@ -92,9 +92,37 @@ async def test_frames_the_model_cannot_explain_fall_back_to_waiting() -> None:
         monitor.add(end + int(k * CAMERA_DT * 1e9), 0.003 * (-1) ** (k // 3))
     outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
                                     robot=robot, pose=HOME, last_motion_end_ns=end,
-                                    lead_s=LEAD_S)
+                                    lead=LeadBudget(ceiling_s=LEAD_S))
     assert not outcome.damped and "poor estimate" in outcome.reason
     assert robot.runs == []
+
+
+async def test_liquid_already_still_is_not_observed_nor_planned_for() -> None:
+    """A recording tail often lets the liquid settle by itself: then nothing runs, at once."""
+    monitor, robot = SettleMonitor(), FakeRobot()
+    end = time.monotonic_ns() - int(1.0e9)
+    for k in range(180):
+        monitor.add(end + int(k * CAMERA_DT * 1e9), 1e-5)
+    lead = LeadBudget(ceiling_s=LEAD_S)
+    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                    robot=robot, pose=HOME, last_motion_end_ns=end, lead=lead)
+    assert not outcome.damped and outcome.reason == "wait: already settled"
+    assert outcome.planning_s == 0.0 and robot.runs == [] and not lead.recent
+
+
+def test_the_lead_follows_the_planning_times_seen() -> None:
+    lead = LeadBudget()
+    assert lead.lead_s == 0.6  # nothing seen yet: the generous ceiling
+    for planning_s in (0.05, 0.12, 0.04):
+        lead.add(planning_s)
+    assert lead.lead_s == 0.24  # twice the slowest of the recent ones
+    lead.add(0.01)
+    assert lead.lead_s == 0.24
+    for _ in range(5):
+        lead.add(0.01)
+    assert lead.lead_s == 0.15  # the floor, once the slow one has aged out
+    lead.add(2.0)
+    assert lead.lead_s == 0.6  # never beyond the ceiling
 
 
 def test_the_simulated_daemon_damps_between_trials_and_still_confirms_the_settle(

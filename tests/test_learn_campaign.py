@@ -15,7 +15,7 @@ from labd.cli.results import render, write_csv
 from labd.journal import ConflictError, InvalidInputError, Journal, TrialResult
 from labd.journal.records import LearnIteration
 from labd.journal.results import summaries, trial_lines
-from labd.scheduler.learning import WINDOW_KEY, first_plan, measured_window
+from labd.scheduler.learning import WINDOW_KEY, first_plan, measured_window, window_of
 from plans.campaign import Campaign, CampaignPolicy, SettleRule, load_campaign
 from plans.errors import InputFileError
 from plans.learnspec import LearnSpec
@@ -151,3 +151,14 @@ def test_iterations_are_kept_once_in_order_and_hand_the_next_plan_on(tmp_path: P
     assert {"learn_iteration", "planned_limit_m", "learn_action"} <= set(header)
     assert json.loads(lines[0].model_dump_json())["learn_iteration"] == 1
     journal.close()
+
+
+def test_a_mirrored_run_is_learned_from_in_its_recipes_direction() -> None:
+    """The arm shuttles (alternate): a run mirrored back moved the other way, so its measured η
+    has the opposite sign to its recipe's; the loop must see it in the recipe's direction."""
+    forward = TrialResult(status="done", details={WINDOW_KEY: [0.001, None, -0.002],
+                                                   "mirrored": False})
+    back = forward.model_copy(update={"details": {**forward.details, "mirrored": True}})
+    np.testing.assert_array_equal(window_of(forward), [0.001, np.nan, -0.002])
+    np.testing.assert_array_equal(window_of(back), [-0.001, np.nan, 0.002])
+    assert window_of(TrialResult(status="done")) is None

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import asyncio
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,8 +35,39 @@ OBSERVE_S = 0.3
 """s of frames after the motion's end that the observer reads (about one sloshing period)."""
 
 LEAD_S = 0.6
-"""s from the last frame read to the damping move's start: the planning budget. The move is
-planned for the state at that instant, and is not run if the planning took longer."""
+"""s from the last frame read to the damping move's start: the planning budget before any
+planning time has been seen, and its ceiling. The move is planned for the state at that instant,
+and is not run if the planning took longer."""
+
+FRESH_NS = 100_000_000
+"""A camera whose last trusted frame is older than this (ns) is not trusted to say "settled"."""
+
+MIN_LEAD_S = 0.15
+"""The shortest lead (s), whatever the planning times seen."""
+
+LEAD_MARGIN = 2.0
+"""The lead is this many times the slowest recent planning time."""
+
+
+@dataclass
+class LeadBudget:
+    """The lead (s) the next damping move is planned with, from the planning times seen: twice
+    the slowest of the last few, within [MIN_LEAD_S, LEAD_S]. A fixed, generous lead is idle
+    time on every damped trial (the observer and planner take 0.03–0.2 s in the daemon); a
+    planning run that overruns a tighter one only makes that trial wait, as before. `ceiling_s`
+    is the lead with no planning time seen yet, and the longest."""
+
+    ceiling_s: float = LEAD_S
+    recent: deque[float] = field(default_factory=lambda: deque(maxlen=5))
+
+    @property
+    def lead_s(self) -> float:
+        if not self.recent:
+            return self.ceiling_s
+        return min(self.ceiling_s, max(MIN_LEAD_S, LEAD_MARGIN * max(self.recent)))
+
+    def add(self, planning_s: float) -> None:
+        self.recent.append(planning_s)
 
 
 @dataclass(frozen=True)
@@ -76,11 +108,21 @@ def frames_on_grid(times_ns: list[int], eta_m: list[float], start_ns: int,
 async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MSDModel,
                           limits: Limits, robot: StationRobot, pose: Pose,
                           last_motion_end_ns: int, camera_dt: float = 1 / 180,
-                          lead_s: float = LEAD_S) -> ActiveSettleOutcome:
-    """Observe, decide, and run a damping move back to `pose` if it is worth it."""
+                          lead: LeadBudget | None = None) -> ActiveSettleOutcome:
+    """Observe, decide, and run a damping move back to `pose` if it is worth it; `lead` keeps
+    the planning times across trials (a fresh one budgets `LEAD_S`)."""
+    lead = lead if lead is not None else LeadBudget()
+    lead_s = lead.lead_s
     observe_end = last_motion_end_ns + int(OBSERVE_S * 1e9)
     await asyncio.sleep(max(0.0, (observe_end - time.monotonic_ns()) / 1e9))
     times, eta = monitor.since(last_motion_end_ns)
+    now = time.monotonic_ns()
+    if times and now - times[-1] < FRESH_NS and \
+            monitor.settled_for(rule.threshold_m, now)[0] >= rule.hold_s:
+        # Still by the camera's own rule, and the camera is live (a trial's recording tail often
+        # sees to that): the wait that follows returns at once, and observing and planning
+        # would only cost time.
+        return ActiveSettleOutcome(False, "wait: already settled")
     frames = frames_on_grid(times, eta, last_motion_end_ns, camera_dt)
     last_frame_ns = times[-1] if times else time.monotonic_ns()
     # The estimate is for the last frame; the model propagates it over the lead.
@@ -90,6 +132,7 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
                                        threshold_m=rule.threshold_m, lead_s=lead_s,
                                        limits=limits)
     planning = time.perf_counter() - started
+    lead.add(planning)
     if decision.move is None:
         return ActiveSettleOutcome(False, decision.reason, planning_s=planning)
     late = time.monotonic_ns() - move_at

@@ -40,7 +40,8 @@ log = structlog.get_logger("labd.learning")
 
 WINDOW_KEY = "learn_eta_m"
 """The result row's `details` key holding the measured η (m, None where no trusted frame) on the
-prediction's grid over the motion and the settle window: what the loop learns from."""
+prediction's grid over the motion and the settle window, as measured (a mirrored run's η has the
+opposite sign to its recipe's): what the loop learns from."""
 
 GAP_PERIODS = 1.5
 """Two trusted frames further apart than this many frame periods leave a hole between them."""
@@ -72,11 +73,14 @@ def measured_window(grid_ns: NDArray[np.int64], times_ns: NDArray[np.int64],
             for v, unmeasured in zip(values, spans_hole | outside, strict=True)]
 
 
-def _window_array(result: TrialResult) -> NDArray[np.float64] | None:
+def window_of(result: TrialResult) -> NDArray[np.float64] | None:
+    """The result's measured window in its recipe's own direction: a mirrored run (the arm
+    shuttling back) moved the other way, so its η had the opposite sign."""
     window = result.details.get(WINDOW_KEY)
     if not isinstance(window, list):
         return None
-    return np.array([math.nan if v is None else v for v in window], dtype=np.float64)
+    sign = -1.0 if result.details.get("mirrored") else 1.0
+    return sign * np.array([math.nan if v is None else v for v in window], dtype=np.float64)
 
 
 def first_plan(spec: LearnSpec, model: MSDModel, limits: Limits, name: str) -> Recipe:
@@ -132,7 +136,7 @@ class Learning:
         result = detail.results[-1] if detail.results else None
         if result is None or result.status != "done":
             return  # a failed or aborted trial taught nothing; its retry runs the same plan
-        window = _window_array(result)
+        window = window_of(result)
         if window is None:
             raise LearningError(f"trial {item.item_id} finished without a measured η window "
                                 "(camera silent?): the loop cannot learn from it")
@@ -268,7 +272,7 @@ def _learning_state(journal: Journal, campaign_id: int) -> tuple[
             "i.campaign_id = ? AND r.status = 'done' ORDER BY r.id", (campaign_id,)).fetchall()
     windows = []
     for result_id, body in results:
-        window = _window_array(TrialResult.model_validate(json.loads(body)))
+        window = window_of(TrialResult.model_validate(json.loads(body)))
         if window is not None and np.isfinite(window).any():
             windows.append((result_id, window))
     return rows, recipes, Recipe.model_validate_json(current_body), windows

@@ -118,6 +118,7 @@ class TrialContext:
     learned: LearnedModel | None = None  # predicts beside the analytic model (`model.learned`)
     simulated: bool = False  # the twin stands in for the station: active settling is on by default
     actuation_delay_s: float = 0.0  # stamps the prediction when a trial cannot measure its own
+    settle_lead: active_settle.LeadBudget = field(default_factory=active_settle.LeadBudget)
 
 
 @dataclass
@@ -131,6 +132,20 @@ class TrialOutcome:
     retry: bool = True
     fault: Exception | None = None
     end_position_m: float | None = None
+
+
+@dataclass
+class _Laps:
+    """The wall time (s) of a trial's phases, kept in its result as `details["phases_s"]`: where
+    the runner's time goes beyond the motion, the tail and the settle wait."""
+
+    phases: dict[str, float]
+    _last: float = field(default_factory=time.perf_counter)
+
+    def lap(self, phase: str) -> None:
+        now = time.perf_counter()
+        self.phases[phase] = round(now - self._last, 6)
+        self._last = now
 
 
 @dataclass
@@ -162,7 +177,9 @@ class TrialRunner:
     async def run(self) -> TrialOutcome:
         ctx, item = self.ctx, self.item
         started_wall = time.time()
-        details: dict[str, Any] = {"attempt": item.attempt, "trial_index": item.trial_index}
+        details: dict[str, Any] = {"attempt": item.attempt, "trial_index": item.trial_index,
+                                   "phases_s": {}}
+        laps = _Laps(details["phases_s"])
         try:
             pose = await ctx.robot.pose()
             placement = place(item.recipe, ctx.geometry.position_of(pose), ctx.workspace,
@@ -172,9 +189,12 @@ class TrialRunner:
                 pose = await self._reposition(pose, placement, details)
             if self._abort is not None:
                 return self._aborted_before_motion(started_wall, details)
+            laps.lap("place")
             await self._settle_actively(pose, details)
+            laps.lap("active_settle")
             if self.revision is not None:
                 placement = await self._revised(pose, details)
+                laps.lap("learn_revision")
             # The trial's IK runs while the liquid settles.
             planning = asyncio.create_task(ctx.robot.plan(placement.recipe, pose))
             try:
@@ -188,6 +208,7 @@ class TrialRunner:
                     details["planning_wait_s"] = (time.monotonic_ns() - settled_ns) / 1e9
             plan = planning.result()
             details["settle"] = _settle_detail(settle)
+            laps.lap("settle")
         except PlacementError as exc:
             # The recipe does not fit the workspace: no retry can change that, and the station
             # is fine, so the campaign carries on with its next trial.
@@ -198,7 +219,7 @@ class TrialRunner:
             return self._failed_before_motion(started_wall, details, exc, retry=False, fault=exc)
         if self._abort is not None:
             return self._aborted_before_motion(started_wall, details)
-        return await self._record(placement.recipe, pose, plan, started_wall, details)
+        return await self._record(placement.recipe, pose, plan, started_wall, details, laps)
 
     async def _settle_actively(self, pose: Pose, details: dict[str, Any]) -> None:
         """Damp the liquid with a short move back to `pose`, when active settling is on and the
@@ -209,7 +230,8 @@ class TrialRunner:
             return
         outcome = await active_settle.settle_actively(
             rule, monitor=ctx.settle_monitor, model=ctx.model, limits=ctx.limits,
-            robot=ctx.robot, pose=pose, last_motion_end_ns=ctx.last_motion_end_ns)
+            robot=ctx.robot, pose=pose, last_motion_end_ns=ctx.last_motion_end_ns,
+            lead=ctx.settle_lead)
         if outcome.damped:
             ctx.last_motion_end_ns = time.monotonic_ns()
         details["active_settling"] = outcome.detail()
@@ -258,7 +280,8 @@ class TrialRunner:
                                         details=details), requeue=self._abort.requeue)
 
     async def _record(self, recipe: Recipe, start_pose: Pose, plan: StreamPlan,
-                      started_wall: float, details: dict[str, Any]) -> TrialOutcome:
+                      started_wall: float, details: dict[str, Any],
+                      laps: _Laps) -> TrialOutcome:
         ctx, item = self.ctx, self.item
         try:
             recording = ctx.recorder.open_trial(
@@ -279,11 +302,13 @@ class TrialRunner:
         fault: Exception | None = None
         result: RunResult | None = None
         camera_faults = ctx.pump.faults if ctx.pump is not None else 0
+        laps.lap("open")
         try:
             result = await self._stream(recipe, start_pose, plan, recording)
             fault = result.fault
         except KawasakiError as exc:
             fault = exc
+        laps.lap("motion")
         motion_end = time.monotonic_ns()
         ctx.last_motion_end_ns = motion_end
         aborted = self._abort is not None
@@ -307,9 +332,11 @@ class TrialRunner:
                                else "failed" if fault is not None else "done")
         error = (self._abort.reason if self._abort is not None
                  else str(fault) if fault is not None else None)
+        laps.lap("tail")
         recording.event(time.monotonic_ns(), "finished", status=status)
         trial = self._score(recipe, result, capture, recording, details, status=status,
                             started_at=started_wall, error=error)
+        laps.lap("score")
         try:
             path = await asyncio.wrap_future(
                 recording.finish(trial.model_dump(mode="json"), status))
@@ -320,7 +347,9 @@ class TrialRunner:
             fault = DiskError(disk_failure_reason(exc))
             trial = trial.model_copy(update={"status": "failed", "error": str(fault)})
             log.error("trial.recording_failed", error=str(exc), kept=str(path))
-        trial = trial.model_copy(update={"file_path": str(path)})
+        laps.lap("close")
+        trial = trial.model_copy(update={"file_path": str(path), "details": {
+            **trial.details, "phases_s": dict(laps.phases)}})
         aborted = self._abort if trial.status == "aborted" else None
         outcome = TrialOutcome(
             trial, requeue=aborted is not None and aborted.requeue,
