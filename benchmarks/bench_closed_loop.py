@@ -337,6 +337,50 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
               f"{residuals[-1] * 1e3:.2f} mm ({len(residuals)} trials)")
 
 
+def _settle_figures(lines: list[dict]) -> str:
+    """Mean and max settle time per trial (the damping decision and move included: the
+    runner's phases before the motion, beyond placing), trials per hour, |η| at each start."""
+    waits, starts = [], []
+    for line in lines:
+        phases = line["details"]["phases_s"]
+        waits.append(phases.get("active_settle", 0.0) + phases.get("settle", 0.0))
+        starts.append(line["details"]["settle"].get("eta_at_start_m") or 0.0)
+    span = lines[-1]["finished_at"] - lines[0]["started_at"]
+    damped = sum(bool(line["details"].get("active_settling", {}).get("damped"))
+                 for line in lines)
+    return (f"wait mean {np.mean(waits):.2f} s, max {np.max(waits):.2f} s; "
+            f"{3600 * len(lines) / span:.0f} trials/h; |η| at the start mean "
+            f"{np.mean(starts) * 1e3:.3f} mm, max {np.max(starts) * 1e3:.3f} mm; damped {damped}"
+            f" of {len(lines)}")
+
+
+def settling_through_the_daemon(config: LiquidTruthConfig, trials: int) -> None:
+    """The demo campaign, then an acquisition campaign of `trials` random recipes, through the
+    simulated daemon, with active settling off and on (the campaign's settle rule otherwise)."""
+    from plans.campaign import load_campaign
+
+    demo = load_campaign(Path(__file__).resolve().parents[1] / "recipes" / "campaigns" /
+                         "demo.toml")
+    acquisition = random_recipes(11, trials)
+    for active in (False, True):
+        settle = demo.policy.settle.model_copy(update={"active": active})
+        policy = demo.policy.model_copy(update={"settle": settle})
+        with tempfile.TemporaryDirectory() as folder, \
+                SimulatedDaemon(config, Path(folder)) as daemon:
+            runs = {}
+            for name, recipes in (("demo", demo.recipes), ("acquisition", acquisition)):
+                daemon.run({"recipes": [r.model_dump(mode="json", by_alias=True)
+                                        for r in recipes], "name": name,
+                            "policy": policy.model_dump(mode="json")})
+                runs[name] = [daemon.client.call("queue.get", {"id": line["item_id"]})
+                              ["results"][-1] for line in daemon.client.call(
+                                  "results.list", {"campaigns": [name]})["trials"]]
+        for name, lines in runs.items():
+            done = [line for line in lines if line["status"] == "done"]
+            print(f"  daemon settling {'active ' if active else 'passive'} {name} "
+                  f"({len(done)} of {len(lines)} done): {_settle_figures(done)}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=50, help="settling campaign length")
@@ -361,6 +405,8 @@ def main() -> int:
         if args.daemon != "only":
             slosh(name, truth)
             settling(name, truth, args.trials)
+        if args.daemon != "no":
+            settling_through_the_daemon(config, args.trials)
     return 0
 
 

@@ -460,7 +460,8 @@ def _pose_message(pose: Pose) -> topics.PoseXyzoat:
 
 
 def _settle_detail(outcome: SettleOutcome) -> dict[str, Any]:
-    return {"mode": outcome.mode, "waited_s": outcome.waited_s, "timed_out": outcome.timed_out}
+    return {"mode": outcome.mode, "waited_s": outcome.waited_s, "timed_out": outcome.timed_out,
+            "eta_at_start_m": outcome.last_abs_eta_m}
 
 
 def _public(trial: TrialResult) -> dict[str, Any]:
