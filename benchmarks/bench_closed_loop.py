@@ -389,10 +389,15 @@ def main() -> int:
     parser.add_argument("--no-train", action="store_true", help="skip the learned models")
     parser.add_argument("--daemon", choices=["yes", "no", "only"], default="yes",
                         help="also run the must-show cases through the simulated daemon")
+    parser.add_argument("--twin", choices=["both", *TWINS], default="both")
+    parser.add_argument("--no-settling", action="store_true",
+                        help="skip the settling campaigns through the daemon")
     args = parser.parse_args()
     print("bench_closed_loop: the plant is the twin's truth offline, then the simulated daemon "
           "(--daemon); the machine is shared and loaded, so times are indicative")
     for name, config in TWINS.items():
+        if args.twin not in ("both", name):
+            continue
         truth = LiquidTruth(MODEL, config)
         print(f"twin {name}: {config.model_dump(include={'gain_scale', 'frequency_scale'})}")
         with tempfile.TemporaryDirectory() as folder:
@@ -405,7 +410,7 @@ def main() -> int:
         if args.daemon != "only":
             slosh(name, truth)
             settling(name, truth, args.trials)
-        if args.daemon != "no":
+        if args.daemon != "no" and not args.no_settling:
             settling_through_the_daemon(config, args.trials)
     return 0
 

@@ -137,13 +137,17 @@ class LearningLoop:
         self._recipe = recipe
         self._limit = self.spec.eta_max if planned_limit is None else planned_limit
 
-    def assess(self, measured_eta: ArrayLike) -> Assessment:
+    def assess(self, measured_eta: ArrayLike, peak_m: float | None = None) -> Assessment:
         """What the last trial measured and whether the loop stops on it; changes nothing and
-        plans nothing, so it is quick enough to decide before the next trial is claimed."""
+        plans nothing, so it is quick enough to decide before the next trial is claimed.
+
+        `peak_m` is the measured peak |η| (m) when it is known better than the window's own:
+        the camera's frames themselves, since η follows the acceleration's static tilt within a
+        millisecond and a series resampled on the 4 ms grid cuts its sharp corners."""
         recipe = self.recipe
         n_window = recipe.n_samples + round(self.spec.settle / recipe.dt)
         measured = _as_window(measured_eta, n_window)
-        peak = float(np.nanmax(np.abs(measured)))
+        peak = float(np.nanmax(np.abs(measured))) if peak_m is None else float(peak_m)
         residual = float(np.nanmax(np.abs(measured[recipe.n_samples:]), initial=0.0))
         cost = _measured_cost(self.problem(self.spec.eta_max), measured)
         low = (1.0 - self.spec.band) * self.spec.eta_max
@@ -158,10 +162,11 @@ class LearningLoop:
             stop = ("budget spent", f"{self.spec.trials} trials run")
         return Assessment(measured, peak, residual, cost, in_band, stop)
 
-    def observe(self, measured_eta: ArrayLike) -> Step:
+    def observe(self, measured_eta: ArrayLike, peak_m: float | None = None) -> Step:
         """Take the measured η (m) of the last trial, on its recipe's grid over the motion and
-        the settle window (NaN where no trusted frame), and decide the next trial."""
-        assessment = self.assess(measured_eta)
+        the settle window (NaN where no trusted frame), and its peak (see `assess`), and decide
+        the next trial."""
+        assessment = self.assess(measured_eta, peak_m)
         if assessment.stop is not None:
             action, reason = assessment.stop
             return Step(self._record(assessment, action), None, True, reason)
@@ -177,10 +182,10 @@ class LearningLoop:
         return Step(record, next_recipe, False, action)
 
     def replay(self, measured_eta: ArrayLike, action: str, next_recipe: Recipe | None,
-               next_limit: float | None) -> IterationRecord:
+               next_limit: float | None, peak_m: float | None = None) -> IterationRecord:
         """Take back a trial decided on before (from the journal) without planning again: the
         same bookkeeping as `observe`, with the decision it made then."""
-        assessment = self.assess(measured_eta)
+        assessment = self.assess(measured_eta, peak_m)
         if assessment.stop is None:
             self._learn(assessment)
         record = self._record(assessment, action)

@@ -15,9 +15,17 @@ from labd.cli.results import render, write_csv
 from labd.journal import ConflictError, InvalidInputError, Journal, TrialResult
 from labd.journal.records import LearnIteration
 from labd.journal.results import summaries, trial_lines
-from labd.scheduler.learning import WINDOW_KEY, first_plan, measured_window, window_of
+from labd.scheduler.learning import (
+    PEAK_KEY,
+    WINDOW_KEY,
+    first_plan,
+    learning_measurement,
+    measured_window,
+    window_of,
+)
 from plans.campaign import Campaign, CampaignPolicy, SettleRule, load_campaign
 from plans.errors import InputFileError
+from plans.ilc import LearningLoop
 from plans.learnspec import LearnSpec
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.recipe import Limits, Recipe
@@ -162,3 +170,21 @@ def test_a_mirrored_run_is_learned_from_in_its_recipes_direction() -> None:
     np.testing.assert_array_equal(window_of(forward), [0.001, np.nan, -0.002])
     np.testing.assert_array_equal(window_of(back), [-0.001, np.nan, 0.002])
     assert window_of(TrialResult(status="done")) is None
+
+
+def test_the_peak_the_loop_learns_from_is_the_frames_own() -> None:
+    """η follows the static tilt −a·L/(2g) within a millisecond: a jerk-limited corner makes a
+    sharp peak that a series resampled on the 4 ms grid cuts; the frames keep it."""
+    grid = np.arange(0, 100) * 4_000_000 + 10**12
+    frames = grid[0] + np.round((np.arange(0, 70) + 0.5) / 180 * 1e9).astype(np.int64)
+    t = (frames - grid[0]) / 1e9
+    eta = np.maximum(0.005 - 0.3 * np.abs(t - t[30]), 0.0)  # a corner, 0.3 mm per ms
+    kept = learning_measurement(grid, frames, eta)
+    window = np.array([np.nan if v is None else v for v in kept[WINDOW_KEY]])
+    assert kept[PEAK_KEY] == pytest.approx(0.005)
+    assert np.nanmax(window) < 0.005 - 1e-4  # the grid misses the corner by > 0.1 mm
+    loop = LearningLoop(LearnSpec(), MODEL)
+    loop.adopt(Recipe.from_arrays("r", np.zeros(10), np.zeros(10), np.zeros(10), dt=0.004,
+                                  settle_s=0.0))
+    long = np.concatenate([window, np.full(400, np.nan)])
+    assert loop.assess(long, kept[PEAK_KEY]).peak == pytest.approx(0.005)

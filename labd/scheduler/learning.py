@@ -43,6 +43,11 @@ WINDOW_KEY = "learn_eta_m"
 prediction's grid over the motion and the settle window, as measured (a mirrored run's η has the
 opposite sign to its recipe's): what the loop learns from."""
 
+PEAK_KEY = "learn_peak_m"
+"""The result row's `details` key holding the largest |η| (m) of the trusted frames inside the
+window: the frames' own, since η follows the static tilt of the acceleration within a millisecond
+and the window, resampled on the 4 ms grid, cuts those sharp corners (by 0.1–0.2 mm here)."""
+
 GAP_PERIODS = 1.5
 """Two trusted frames further apart than this many frame periods leave a hole between them."""
 
@@ -73,6 +78,15 @@ def measured_window(grid_ns: NDArray[np.int64], times_ns: NDArray[np.int64],
             for v, unmeasured in zip(values, spans_hole | outside, strict=True)]
 
 
+def learning_measurement(grid_ns: NDArray[np.int64], times_ns: NDArray[np.int64],
+                         eta_m: NDArray[np.float64]) -> dict[str, JsonValue]:
+    """What a learning campaign's trial keeps in its result's details for the loop: the window
+    (`WINDOW_KEY`, see `measured_window`) and the frames' peak inside it (`PEAK_KEY`)."""
+    inside = (times_ns >= grid_ns[0]) & (times_ns <= grid_ns[-1])
+    peak = float(np.max(np.abs(eta_m[inside]))) if inside.any() else None
+    return {WINDOW_KEY: measured_window(grid_ns, times_ns, eta_m), PEAK_KEY: peak}
+
+
 def window_of(result: TrialResult) -> NDArray[np.float64] | None:
     """The result's measured window in its recipe's own direction: a mirrored run (the arm
     shuttling back) moved the other way, so its η had the opposite sign."""
@@ -81,6 +95,11 @@ def window_of(result: TrialResult) -> NDArray[np.float64] | None:
         return None
     sign = -1.0 if result.details.get("mirrored") else 1.0
     return sign * np.array([math.nan if v is None else v for v in window], dtype=np.float64)
+
+
+def _peak_of(result: TrialResult) -> float | None:
+    peak = result.details.get(PEAK_KEY)
+    return float(peak) if isinstance(peak, int | float) else None
 
 
 def first_plan(spec: LearnSpec, model: MSDModel, limits: Limits, name: str) -> Recipe:
@@ -102,6 +121,7 @@ class _Session:
 class _Observation:
     result_id: int
     window: NDArray[np.float64]
+    peak_m: float | None
 
 
 class Learning:
@@ -149,7 +169,7 @@ class Learning:
             if self._sessions.get(item.campaign_id) is not session:  # that re-plan failed
                 await self._catch_up(item.campaign_id, item.campaign, spec)
                 return
-        await self._decide(session, _Observation(result.id, window))
+        await self._decide(session, _Observation(result.id, window, _peak_of(result)))
 
     async def _catch_up(self, campaign_id: int, name: str, spec: LearnSpec) -> _Session:
         """Rebuild the loop from the journal and decide every finished trial it has not, in
@@ -171,9 +191,9 @@ class Learning:
     async def _decide(self, session: _Session, observation: _Observation) -> None:
         loop = session.loop
         ran, limit = loop.recipe, loop.planned_limit
-        assessment = loop.assess(observation.window)
+        assessment = loop.assess(observation.window, observation.peak_m)
         if assessment.stop is not None:
-            step = loop.observe(observation.window)  # stopping plans nothing
+            step = loop.observe(observation.window, observation.peak_m)  # plans nothing
             await self._keep(session, observation, ran, step.record, None, step.reason)
             self._sessions.pop(session.campaign_id, None)
             log.info("learn.stopped", campaign_id=session.campaign_id, reason=step.reason,
@@ -185,7 +205,8 @@ class Learning:
     async def _replan(self, session: _Session, observation: _Observation, ran: Recipe,
                       limit: float) -> Recipe:
         try:
-            step = await asyncio.to_thread(session.loop.observe, observation.window)
+            step = await asyncio.to_thread(session.loop.observe, observation.window,
+                                           observation.peak_m)
             assert step.next_recipe is not None
             recipe = self._checked(step.next_recipe)
             await self._keep(session, observation, ran, step.record, recipe, None)
@@ -236,27 +257,26 @@ class Learning:
         decided on yet (oldest first)."""
         rows, recipes, current, results = await self._journal.run(_learning_state, campaign_id)
         loop = LearningLoop(spec, self._model, self._limits, name=name)
-        windows = {result_id: window for result_id, window in results}
+        observations = {o.result_id: o for o in results}
         for row in rows:
             loop.adopt(recipes[row.recipe_sha256], row.planned_limit_m)
             following = recipes.get(row.next_recipe_sha256 or "")
-            loop.replay(windows[row.result_id], row.action, following, row.next_limit_m)
+            seen = observations[row.result_id]
+            loop.replay(seen.window, row.action, following, row.next_limit_m, seen.peak_m)
         if not rows:
             loop.adopt(current)
         decided = {row.result_id for row in rows}
-        undecided = [_Observation(result_id, window) for result_id, window in results
-                     if result_id not in decided]
+        undecided = [o for o in results if o.result_id not in decided]
         session = _Session(campaign_id, loop)
         self._sessions[campaign_id] = session
         return session, undecided
 
 
 def _learning_state(journal: Journal, campaign_id: int) -> tuple[
-        list[LearnIterationRow], dict[str, Recipe], Recipe,
-        list[tuple[int, NDArray[np.float64]]]]:
+        list[LearnIterationRow], dict[str, Recipe], Recipe, list[_Observation]]:
     """A learning campaign's journal rows in one snapshot: its iterations, the recipes they name
-    by sha256, the recipe its next trial holds, and the (result id, window) of each finished
-    trial, in the order they were recorded."""
+    by sha256, the recipe its next trial holds, and what each finished trial measured, in the
+    order they were recorded."""
     with journal.snapshot() as conn:
         rows = learn_rows(conn, campaign_id)
         wanted = {row.recipe_sha256 for row in rows} | {
@@ -270,9 +290,10 @@ def _learning_state(journal: Journal, campaign_id: int) -> tuple[
         results = conn.execute(
             "SELECT r.id, r.row FROM results r JOIN items i ON i.id = r.item_id WHERE "
             "i.campaign_id = ? AND r.status = 'done' ORDER BY r.id", (campaign_id,)).fetchall()
-    windows = []
+    observations = []
     for result_id, body in results:
-        window = window_of(TrialResult.model_validate(json.loads(body)))
+        result = TrialResult.model_validate(json.loads(body))
+        window = window_of(result)
         if window is not None and np.isfinite(window).any():
-            windows.append((result_id, window))
-    return rows, recipes, Recipe.model_validate_json(current_body), windows
+            observations.append(_Observation(result_id, window, _peak_of(result)))
+    return rows, recipes, Recipe.model_validate_json(current_body), observations

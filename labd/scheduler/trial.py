@@ -33,7 +33,7 @@ from labd.scheduler.actuation import MotionTrace
 from labd.scheduler.capture import TrialCapture
 from labd.scheduler.disk import DiskBudget, DiskError, disk_failure_reason, salvage
 from labd.scheduler.frames import FramePump
-from labd.scheduler.learning import WINDOW_KEY, LearningError, measured_window
+from labd.scheduler.learning import LearningError, learning_measurement
 from labd.scheduler.placement import (
     Placement,
     PlacementError,
@@ -421,7 +421,7 @@ class TrialRunner:
             recording.model_eta(t, topics.ModelEta(**{name: v[k] for name, v in series.items()}))
         times, measured = capture.measured()
         if self.item.policy.learn is not None:
-            details[WINDOW_KEY] = measured_window(prediction.times_ns, times, measured)
+            details.update(learning_measurement(prediction.times_ns, times, measured))
         metrics = trial_metrics(prediction, times, measured)
         if learned is not None and ctx.learned is not None:
             # A learned model's figures ride in `metrics` under its name (labd.journal.results).
