@@ -274,6 +274,10 @@ class SimulatedDaemon:
                       for i in added["item_ids"]}
             if states <= FINAL:
                 break
+            run = self.client.call("status")["run"]
+            if run["state"] == "paused":  # a fault on this loaded VM (RTC timeout): go on
+                print(f"      (paused and resumed: {str(run['reason'])[:100]})")
+                self.client.call("run.resume")
             time.sleep(0.5)
         else:
             raise TimeoutError(f"campaign {added['campaign_id']} did not finish")

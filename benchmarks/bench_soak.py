@@ -97,6 +97,25 @@ def overheads(client: Client, item_ids: list[int]) -> list[tuple[float | None, f
     return out
 
 
+def phase_medians(client: Client, item_ids: list[int]) -> dict[str, float]:
+    """The median wall time (s) of each phase of the runner (`details.phases_s`), with the motion
+    and the tail as their excess over what the recipe asks (the stream's start and stop, the
+    arm's lag) and the settle phase as its excess over the settle wait (IK that outlasted it)."""
+    phases: dict[str, list[float]] = {}
+    for item_id in item_ids:
+        results = client.call("queue.get", {"id": item_id})["results"]
+        if not results or results[-1]["status"] != "done":
+            continue
+        details = results[-1]["details"]
+        laps = dict(details.get("phases_s", {}))
+        laps["motion"] = laps.get("motion", 0.0) - DURATION_S
+        laps["tail"] = laps.get("tail", 0.0) - TAIL_S
+        laps["settle"] = laps.get("settle", 0.0) - details.get("settle", {}).get("waited_s", 0.0)
+        for name, value in laps.items():
+            phases.setdefault(name, []).append(value)
+    return {name: statistics.median(values) for name, values in phases.items()}
+
+
 def trend(values: list[float]) -> tuple[float, float, float]:
     """(median of the first tenth, median of the last tenth, slope per 100 trials). The slope
     is Theil-Sen's (the median of the pairwise slopes): a trial that waited on a fault pause
@@ -118,6 +137,7 @@ class Soak:
     wall_s: float
     statuses: dict[str, int]
     pauses: list[str]
+    phases: dict[str, float]
 
 
 def run(trials: int, folder: Path) -> Soak:
@@ -157,6 +177,7 @@ def run(trials: int, folder: Path) -> Soak:
                     raise RuntimeError(f"no trial finished for 120 s; see {folder}/daemon.log")
             wall = time.monotonic() - started
             timings = overheads(client, ids)
+            phases = phase_medians(client, ids)
             statuses: dict[str, int] = {}
             listed = client.call("queue.list", {"states": list(FINAL), "limit": 10_000})
             for item in listed["items"]:
@@ -164,7 +185,7 @@ def run(trials: int, folder: Path) -> Soak:
     finally:
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(60)
-    return Soak(samples, timings, wall, statuses, pauses)
+    return Soak(samples, timings, wall, statuses, pauses, phases)
 
 
 def _still_to_run(client: Client) -> bool:
@@ -212,6 +233,9 @@ def main() -> int:
         start, end, slope = trend(values)
         figures[name] = {"start": start, "end": end, "per_100": slope}
         print(f"  {name:<26}{start:10.2f}{end:10.2f}{slope:+19.3f}")
+    print("  runner phases, median ms (motion and tail: beyond the recipe's; settle: beyond the "
+          "wait; close is in the gap): " + ", ".join(f"{name} {1e3 * value:.1f}"
+                                                     for name, value in soak.phases.items()))
     print("\n" + json.dumps(figures))
     return 0
 
