@@ -6,15 +6,19 @@ from __future__ import annotations
 
 import time
 from functools import cache
+from typing import Any
 
 import numpy as np
+import pytest
 
+from labd.scheduler import active_settle
 from labd.scheduler.active_settle import LeadBudget, enabled, frames_on_grid, settle_actively
 from labd.scheduler.settle import SettleMonitor
 from plans.campaign import SettleRule
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.ocp import OCPProblem, plan
 from plans.recipe import Limits
+from plans.settling.decide import decide
 from tests.test_run_engine import HOME, FakeRobot
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -71,6 +75,28 @@ async def test_a_trusted_estimate_runs_a_damping_move_back_to_the_pose() -> None
     assert outcome.damped, outcome.reason
     assert robot.runs == ["damping"] and outcome.move_s > 0
     assert robot.position.distance_to(HOME) < 1e-9  # back where it started
+
+
+async def test_the_move_is_planned_for_where_the_arm_starts_after_its_delay(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The arm follows its setpoints 54 ms late: the move sent when the planning budget ends
+    is planned for the liquid's state 54 ms after that (it ran that late, unplanned for)."""
+    leads: list[float] = []
+
+    def spy(*args: Any, lead_s: float, **kwargs: Any) -> Any:
+        leads.append(lead_s)
+        return decide(*args, lead_s=lead_s, **kwargs)
+
+    monkeypatch.setattr(active_settle, "decide", spy)
+    monitor, robot = SettleMonitor(), FakeRobot()
+    _state_after_fast_move()
+    end = time.monotonic_ns() - int(0.3e9)
+    _sloshing_frames(monitor, end, 0.3)
+    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                    robot=robot, pose=HOME, last_motion_end_ns=end,
+                                    lead=LeadBudget(ceiling_s=LEAD_S), actuation_delay_s=0.054)
+    assert leads == [pytest.approx(LEAD_S + 0.054)]
+    assert outcome.damped, outcome.reason
 
 
 async def test_when_the_camera_goes_silent_the_scheduler_falls_back_to_waiting() -> None:

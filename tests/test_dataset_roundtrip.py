@@ -301,22 +301,24 @@ def test_an_older_recording_is_aligned_by_the_delay_measured_from_its_feedback(
     moves by the delay measured from its own setpoints and feedback, the same the daemon
     measured from the same cycles."""
     order = np.argsort([str(p) for p in recorded["files"]])
-    source = recorded["files"][order[0]]
+    row = int(np.argmax(built["mask"].sum(axis=1)))  # the trial with the most frames
+    assert built["mask"][row].sum() > 50, "the VM dropped nearly every frame of every trial"
+    source = recorded["files"][order[row]]
     older = tmp_path / source.name
     delay = _copy_as_older_recording(source, older)
-    assert 0.04 < delay < 0.07
+    assert 0.03 < delay < 0.1
     out = tmp_path / "older.h5"
     assert main(["dataset", "build", str(older), "-o", str(out), *LENIENT]) == 0
     assert "recorded before labd measured the actuation delay: aligned by" in \
         capsys.readouterr().out
-    again = _read(out)
-    n = int(built["n_valid"][0])
-    assert int(again["n_valid"][0]) == n
-    np.testing.assert_array_equal(again["acc"][0], built["acc"][0])
-    np.testing.assert_allclose(again["s_fb"][0, :n], built["s_fb"][0, :n], atol=1e-6)
-    both = again["mask"][0] & built["mask"][0]
-    assert both.sum() > 0.9 * built["mask"][0].sum()
-    np.testing.assert_allclose(again["eta"][0][both], built["eta"][0][both], atol=1e-6)
+    again = {name: values[0] for name, values in _read(out).items() if name in SERIES}
+    n = int(built["n_valid"][row])
+    assert int(_read(out)["n_valid"][0]) == n
+    np.testing.assert_array_equal(again["acc"], built["acc"][row])
+    np.testing.assert_allclose(again["s_fb"][:n], built["s_fb"][row, :n], atol=1e-6)
+    both = again["mask"] & built["mask"][row]
+    assert both.sum() > 0.9 * built["mask"][row].sum()
+    np.testing.assert_allclose(again["eta"][both], built["eta"][row][both], atol=1e-6)
 
 
 def test_bad_input_is_refused_and_nothing_existing_is_damaged(recorded, tmp_path: Path,

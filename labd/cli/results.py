@@ -143,8 +143,8 @@ def render(lines: Sequence[TrialLine], tables: Sequence[CampaignSummary]) -> str
             f"{_num(line.settle_wait_s, '.2f'):>8} {_delay(line):>8}  {file}")
     if any(line.actuation_delay_s is not None and not line.actuation_measured
            for line in lines):
-        out.append("* delay not measurable on the trial (too short or small a motion): "
-                   "the configured robot.actuation_delay_s")
+        out.append("* delay not measurable on the trial (too short or small a motion, or the arm "
+                   "did not follow it steadily): the configured robot.actuation_delay_s")
     out += _iterations(lines)
     for table in tables:
         states = ", ".join(f"{k} {v}" for k, v in sorted(table.states.items()))

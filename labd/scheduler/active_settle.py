@@ -108,11 +108,14 @@ def frames_on_grid(times_ns: list[int], eta_m: list[float], start_ns: int,
 async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MSDModel,
                           limits: Limits, robot: StationRobot, pose: Pose,
                           last_motion_end_ns: int, camera_dt: float = 1 / 180,
-                          lead: LeadBudget | None = None) -> ActiveSettleOutcome:
+                          lead: LeadBudget | None = None,
+                          actuation_delay_s: float = 0.0) -> ActiveSettleOutcome:
     """Observe, decide, and run a damping move back to `pose` if it is worth it; `lead` keeps
-    the planning times across trials (a fresh one budgets `LEAD_S`)."""
+    the planning times across trials (a fresh one budgets `LEAD_S`). The arm follows its
+    setpoints `actuation_delay_s` (s) late (`labd.scheduler.actuation`): the move is planned
+    for the state that much after the planning budget, and sent when the budget ends."""
     lead = lead if lead is not None else LeadBudget()
-    lead_s = lead.lead_s
+    arm_starts_s = lead.lead_s + actuation_delay_s  # after the last frame
     observe_end = last_motion_end_ns + int(OBSERVE_S * 1e9)
     await asyncio.sleep(max(0.0, (observe_end - time.monotonic_ns()) / 1e9))
     times, eta = monitor.since(last_motion_end_ns)
@@ -125,21 +128,21 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
         return ActiveSettleOutcome(False, "wait: already settled")
     frames = frames_on_grid(times, eta, last_motion_end_ns, camera_dt)
     last_frame_ns = times[-1] if times else time.monotonic_ns()
-    # The estimate is for the last frame; the model propagates it over the lead.
-    move_at = last_frame_ns + int(lead_s * 1e9)
+    # The estimate is for the last frame; the model propagates it to where the arm will start.
+    send_at = last_frame_ns + int(lead.lead_s * 1e9)
     started = time.perf_counter()
     decision = await asyncio.to_thread(decide, model, frames, camera_dt,
-                                       threshold_m=rule.threshold_m, lead_s=lead_s,
+                                       threshold_m=rule.threshold_m, lead_s=arm_starts_s,
                                        limits=limits)
     planning = time.perf_counter() - started
     lead.add(planning)
     if decision.move is None:
         return ActiveSettleOutcome(False, decision.reason, planning_s=planning)
-    late = time.monotonic_ns() - move_at
+    late = time.monotonic_ns() - send_at
     if late > 0:
-        return ActiveSettleOutcome(False, f"wait: planning overran the {lead_s:g} s lead by "
-                                          f"{late / 1e9:.2f} s", planning_s=planning)
-    await asyncio.sleep((move_at - time.monotonic_ns()) / 1e9)
+        return ActiveSettleOutcome(False, f"wait: planning overran the {lead.lead_s:g} s lead "
+                                          f"by {late / 1e9:.2f} s", planning_s=planning)
+    await asyncio.sleep((send_at - time.monotonic_ns()) / 1e9)
     move = decision.move
     log.info("settle.damping", duration_s=move.duration_s, free_decay_s=move.free_decay_s)
     result = await robot.run(move.recipe, pose).wait()

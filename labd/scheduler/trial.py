@@ -231,7 +231,7 @@ class TrialRunner:
         outcome = await active_settle.settle_actively(
             rule, monitor=ctx.settle_monitor, model=ctx.model, limits=ctx.limits,
             robot=ctx.robot, pose=pose, last_motion_end_ns=ctx.last_motion_end_ns,
-            lead=ctx.settle_lead)
+            lead=ctx.settle_lead, actuation_delay_s=ctx.actuation_delay_s)
         if outcome.damped:
             ctx.last_motion_end_ns = time.monotonic_ns()
         details["active_settling"] = outcome.detail()
