@@ -313,12 +313,22 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
 
     problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX)
     bound = true_bound(truth)
-    learned = {arch: plan_on_learned(problem, model).recipe for arch, model in models.items()}
+    from plans.ocp.errors import PlanningError
+
+    learned: dict[str, Recipe | str] = {}
+    for arch, model in models.items():
+        try:
+            learned[arch] = plan_on_learned(problem, model).recipe
+        except PlanningError as exc:  # reported, not hidden: the other cases still run
+            learned[arch] = f"no plan: {str(exc)[:160]}"
     with tempfile.TemporaryDirectory() as folder, \
             SimulatedDaemon(config, Path(folder)) as daemon:
         print(f"  through the simulated daemon (settle: |η| < 0.1 mm for 0.5 s); bound "
               f"{bound:.3f} s")
         for arch, recipe in learned.items():
+            if isinstance(recipe, str):
+                print(f"    on {arch:9s}:   {recipe}")
+                continue
             line = daemon.run(_single(f"on-{arch}", recipe))[-1]
             print(f"    on {arch:9s}:   {line['duration_s']:.3f} s, measured peak "
                   f"{line['peak_eta_measured_m'] * 1e3:.2f} mm ({line['state']})")
