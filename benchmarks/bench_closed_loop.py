@@ -13,7 +13,15 @@ recipe's accelerations, not the simulated daemon; the planners never see it. Per
    it, trials per hour, and |η| when the next trial starts;
 4. the planning time per iteration against the plain convex plan.
 
+Then (`--daemon yes|only`) the same cases through the simulated daemon, `labd run` on the twin:
+the learned models' plans as single trials, and the campaign option `learn = {…}` for the time
+goal and for slosh at 1.5 s (its first trial is the analytic plan), with the liquid still to
+0.1 mm at each start; and the demo campaign and an acquisition campaign of `--trials` random
+recipes with active settling off and on (settle wait per trial including the damping decision
+and move, trials per hour, |η| at each start).
+
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6] [--no-train]
+        [--daemon yes|no|only] [--twin both|default|sloshier] [--no-settling]
 """
 
 from __future__ import annotations
