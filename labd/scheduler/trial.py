@@ -192,20 +192,25 @@ class TrialRunner:
             laps.lap("place")
             await self._settle_actively(pose, details)
             laps.lap("active_settle")
-            if self.revision is not None:
-                placement = await self._revised(pose, details)
-                laps.lap("learn_revision")
-            # The trial's IK runs while the liquid settles.
-            planning = asyncio.create_task(ctx.robot.plan(placement.recipe, pose))
+            # While the liquid settles: the learning loop's re-plan, if any, then the trial's IK.
+            settling = asyncio.create_task(wait_until_settled(
+                item.policy.settle, monitor=ctx.settle_monitor, model=ctx.model,
+                last_motion_end_ns=ctx.last_motion_end_ns))
             try:
-                settle = await wait_until_settled(
-                    item.policy.settle, monitor=ctx.settle_monitor, model=ctx.model,
-                    last_motion_end_ns=ctx.last_motion_end_ns)
+                if self.revision is not None:
+                    placement = await self._revised(pose, details)
+                planning = asyncio.create_task(ctx.robot.plan(placement.recipe, pose))
+                try:
+                    settle = await settling
+                finally:
+                    if not planning.done():
+                        settled_ns = time.monotonic_ns()
+                        await asyncio.wait([planning])
+                        details["planning_wait_s"] = (time.monotonic_ns() - settled_ns) / 1e9
             finally:
-                if not planning.done():
-                    settled_ns = time.monotonic_ns()
-                    await asyncio.wait([planning])
-                    details["planning_wait_s"] = (time.monotonic_ns() - settled_ns) / 1e9
+                if not settling.done():  # the re-plan failed: stop waiting for the liquid
+                    settling.cancel()
+                    await asyncio.gather(settling, return_exceptions=True)
             plan = planning.result()
             details["settle"] = _settle_detail(settle)
             laps.lap("settle")
@@ -240,7 +245,9 @@ class TrialRunner:
         """The learning loop's re-plan for this trial (it ran while the liquid settled), placed
         where the arm is; the same motion's placement, so it needs no reposition."""
         assert self.revision is not None
+        waiting = time.perf_counter()
         recipe = await self.revision
+        details["learn_revision_wait_s"] = time.perf_counter() - waiting
         placement = place(recipe, self.ctx.geometry.position_of(pose), self.ctx.workspace,
                           alternate=self.item.policy.alternate)
         if placement.reposition_to is not None:
