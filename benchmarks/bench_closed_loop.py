@@ -370,10 +370,16 @@ def _settle_figures(lines: list[dict]) -> str:
     span = lines[-1]["finished_at"] - lines[0]["started_at"]
     damped = sum(bool(line["details"].get("active_settling", {}).get("damped"))
                  for line in lines)
+    reasons: dict[str, int] = {}
+    for line in lines:
+        reason = line["details"].get("active_settling", {}).get("reason")
+        if reason is not None:
+            key = reason.split(":")[0] + ": " + reason.split(":")[1].split("(")[0].strip()
+            reasons[key] = reasons.get(key, 0) + 1
     return (f"wait mean {np.mean(waits):.2f} s, max {np.max(waits):.2f} s; "
             f"{3600 * len(lines) / span:.0f} trials/h; |η| at the start mean "
             f"{np.mean(starts) * 1e3:.3f} mm, max {np.max(starts) * 1e3:.3f} mm; damped {damped}"
-            f" of {len(lines)}")
+            f" of {len(lines)}" + (f"; decisions {reasons}" if reasons else ""))
 
 
 def settling_through_the_daemon(config: LiquidTruthConfig, trials: int) -> None:
