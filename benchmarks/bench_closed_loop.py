@@ -374,7 +374,7 @@ def _settle_figures(lines: list[dict]) -> str:
     for line in lines:
         reason = line["details"].get("active_settling", {}).get("reason")
         if reason is not None:
-            key = reason.split(":")[0] + ": " + reason.split(":")[1].split("(")[0].strip()
+            key = " ".join(reason.split("(")[0].split()[:3])  # "wait: poor estimate", …
             reasons[key] = reasons.get(key, 0) + 1
     return (f"wait mean {np.mean(waits):.2f} s, max {np.max(waits):.2f} s; "
             f"{3600 * len(lines) / span:.0f} trials/h; |η| at the start mean "
