@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import minimize_scalar
 
 FloatArray = NDArray[np.float64]
 
@@ -83,6 +82,9 @@ def estimate_delay(cmd_times_ns: NDArray[np.int64], s_cmd: FloatArray,
         # On an edge: the arm lags more than the range searched, or never followed, or seems to
         # follow at once, which no FIFO and servo do (the feedback then says nothing useful).
         return None
+    # scipy here, not at import: `labd status` imports this module and must start fast
+    from scipy.optimize import minimize_scalar
+
     low, high = grid[best - 1], grid[best + 1]
     refined = minimize_scalar(cost, bounds=(low, high), method="bounded",
                               options={"xatol": 1e-6})
