@@ -175,7 +175,8 @@ async def test_controller_error_mid_motion_aborts(robot: Robot, emulator: Emulat
 
 
 async def test_stalled_controller_is_a_link_fault(robot: Robot, emulator: Emulator) -> None:
-    async with robot.run(cycloid(0.05, 0.6), await robot.pose()) as trial:
+    # long enough to outlast the client's patience with silent cyclic data (STALE_AFTER_S)
+    async with robot.run(cycloid(0.05, 2.0), await robot.pose()) as trial:
         async for fb in trial:
             if fb.sent >= 20 and not emulator._stalled.is_set():
                 emulator.stall()

@@ -90,7 +90,7 @@ def cpu_load(stop: threading.Event) -> None:
 def stream(emulator: Emulator, stall_at_sample: int | None) -> StreamPlan:
     """Activate RTC as the driver does, plan the recipe with the controller's IK and stream it;
     with `stall_at_sample`, block the tick thread for 0.4 s once that many samples were sent."""
-    krnx = EmulatorKrnx(*emulator.rtc_address, stale_after=1.0)
+    krnx = EmulatorKrnx(*emulator.rtc_address)
     krnx.open()
     try:
         krnx.set_rtc_info(RtcInfo(cycle_ms=4, buffer=DEPTH, interpolation=1))

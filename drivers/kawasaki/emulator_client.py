@@ -54,11 +54,14 @@ from drivers.kawasaki.rtc_wire import (
 
 STEP_BIT = 0x1  # per-joint status bit of a step over the controller's compensation limit
 PATH_CHUNK = 64  # poses per path request: 64 × 6 numbers stay well inside one frame's payload
+# The emulator's tick thread shares a loaded host (CPU, the GIL) and is blocked for a few hundred
+# ms now and then, then catches up (EmulatorConfig.max_lag); that is not a stalled controller.
+STALE_AFTER_S = 1.0
 
 
 class EmulatorKrnx(KrnxApi):
     def __init__(self, host: str, port: int, *, timeout: float = 1.0,
-                 stale_after: float = 0.25) -> None:
+                 stale_after: float = STALE_AFTER_S) -> None:
         if not 0 < port < 65536:
             raise ValueError(f"port = {port} must be in 1…65535")
         if not (timeout > 0 and stale_after > 0):
