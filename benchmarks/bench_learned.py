@@ -31,6 +31,7 @@ import scipy.signal as signal  # noqa: E402
 import torch  # noqa: E402
 
 from labd.cli import main as labd_main  # noqa: E402
+from labd.cli.model import BLACKBOX_HIDDEN, DEFAULT_HIDDEN  # noqa: E402
 from labd.scheduler.prediction import predict as daemon_predict  # noqa: E402
 from plans.learning.dataset import load_dataset  # noqa: E402
 from plans.learning.export import export_onnx, versions  # noqa: E402
@@ -68,7 +69,8 @@ def best_of(fn: Callable[[], object], repeats: int = 3) -> float:
 
 def untrained(architecture: str, model: MSDModel, folder: Path) -> tuple[SloshNet, LearnedModel]:
     torch.manual_seed(0)
-    hyper = Hyperparameters()
+    hyper = Hyperparameters(hidden=BLACKBOX_HIDDEN if architecture == "blackbox"
+                            else DEFAULT_HIDDEN)
     net = SloshNet(architecture, hyper, eta_scale(model)).eval()  # type: ignore[arg-type]
     card = ModelCard(name=f"bench-{architecture}", architecture=architecture, dt=DT,
                      decimation=hyper.decimation, tank=model.tank, fluid=model.fluid,
@@ -125,19 +127,21 @@ def training(data_path: Path | None, folder: Path, epochs: int) -> None:
     n_train = data.split_counts()["train"]
     print(f"\nTraining on {data_path.name}: {n_train} training trajectories, {epochs} epochs, "
           f"default hyperparameters, one thread")
+    default_epochs = TrainSettings("tuning").max_epochs
     print(f"{'architecture':<12} {'s/epoch':>8} {'ms per trajectory-epoch':>24} "
-          f"{'9,822-set epoch (min)':>22}")
-    per_epoch = {}
+          f"{'9,822-set epoch (min)':>22} {f'default run, {default_epochs} epochs (min)':>30}")
     for architecture in ARCHITECTURES:
-        settings = TrainSettings(architecture, max_epochs=epochs, patience=epochs,  # type: ignore[arg-type]
-                                 progress=False)
+        hidden = BLACKBOX_HIDDEN if architecture == "blackbox" else DEFAULT_HIDDEN
+        settings = TrainSettings(architecture, Hyperparameters(hidden=hidden),  # type: ignore[arg-type]
+                                 max_epochs=epochs, patience=epochs, progress=False)
         t0 = time.perf_counter()
         train(settings, data, folder / f"train-{architecture}")
         seconds = (time.perf_counter() - t0) / epochs
-        per_epoch[architecture] = seconds
+        # Per training trajectory, the selection pass included; the seed set trains on 90 %.
         per_trajectory = seconds / n_train
+        full_epoch_min = per_trajectory * SEED_TRAJECTORIES * 0.9 / 60
         print(f"{architecture:<12} {seconds:8.2f} {per_trajectory * 1e3:24.2f} "
-              f"{per_trajectory * SEED_TRAJECTORIES * 0.9 / 60:22.1f}")
+              f"{full_epoch_min:22.1f} {full_epoch_min * default_epochs:30.0f}")
     t0 = time.perf_counter()
     tune(TuneSettings("residual", trials=1, storage=f"sqlite:///{folder / 'bench.db'}",
                       study="bench", max_epochs=epochs, patience=epochs), data, folder / "tune")

@@ -16,6 +16,9 @@ from labd.config import load_settings
 from plans.models import MSDModel, Tank
 from plans.recipe import Recipe
 
+DEFAULT_HIDDEN = 32
+BLACKBOX_HIDDEN = 64
+
 
 def register(commands: argparse._SubParsersAction) -> None:
     group = commands.add_parser("model", help="the analytical sloshing model")
@@ -45,7 +48,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                        "selection RMSE")
     train.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     train.add_argument("--cell", choices=("lstm", "gru"), default="gru")
-    train.add_argument("--hidden", type=int, default=32, help="hidden units per layer")
+    train.add_argument("--hidden", type=int,
+                       help="hidden units per layer (default 32; 64 for the black box, which "
+                       "carries the whole dynamics: at 32 it did not fit its training data)")
     train.add_argument("--layers", type=int, default=1)
     train.add_argument("--dropout", type=float, default=0.0)
     train.add_argument("--lr", type=float, default=3e-3, help="initial Adam learning rate")
@@ -117,7 +122,10 @@ def train_command(args: argparse.Namespace) -> int:
     from plans.learning.pipeline import fit
     from plans.learning.train import TrainSettings
 
-    hyper = Hyperparameters(cell=args.cell, hidden=args.hidden, layers=args.layers,
+    hidden = args.hidden
+    if hidden is None:
+        hidden = BLACKBOX_HIDDEN if args.arch == "blackbox" else DEFAULT_HIDDEN
+    hyper = Hyperparameters(cell=args.cell, hidden=hidden, layers=args.layers,
                             dropout=args.dropout, learning_rate=args.lr,
                             batch_size=args.batch_size, decimation=args.decimation,
                             scaling_weight=args.scaling_weight,

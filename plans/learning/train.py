@@ -44,8 +44,8 @@ class TrainSettings:
 
     architecture: Architecture
     hyper: Hyperparameters = field(default_factory=Hyperparameters)
-    max_epochs: int = 100
-    patience: int = 10
+    max_epochs: int = 40
+    patience: int = 8
     lr_patience: int = 3
     selection_fraction: float = 0.1
     seed: int = 0
