@@ -250,3 +250,16 @@ def test_on_a_linear_twin_the_tuning_scalings_move_to_the_true_ones(linear_twin_
     assert abs(gain - LINEAR_TWIN.gain_scale) < 0.5 * (1 - LINEAR_TWIN.gain_scale)
     assert fitted.card.metrics["validation_rmse"] < fitted.card.metrics["analytic_validation_rmse"]
 
+
+
+def test_the_per_trial_loss_weighs_every_trial_the_same() -> None:
+    """Two trials, errors 1 and 3 on every valid sample, the second with half its samples
+    masked: pooled Eq. 12 counts samples, the per-trial loss is Table 1's mean RMSE, squared."""
+    from plans.learning.train import _masked_mse
+
+    measured = torch.zeros(2, 4, dtype=torch.float64)
+    predicted = torch.tensor([[1.0] * 4, [3.0] * 4], dtype=torch.float64)
+    mask = torch.tensor([[True] * 4, [True, True, False, False]])
+    assert float(_masked_mse(predicted, measured, mask)) == pytest.approx((4 * 1 + 2 * 9) / 6)
+    assert float(_masked_mse(predicted, measured, mask, per_trial=True)) == pytest.approx(
+        ((1 + 3) / 2) ** 2, rel=1e-9)

@@ -55,6 +55,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     train.add_argument("--dropout", type=float, default=0.0)
     train.add_argument("--lr", type=float, default=3e-3, help="initial Adam learning rate")
     train.add_argument("--batch-size", type=int, default=64)
+    train.add_argument("--loss", choices=("samples", "trials"), default="samples",
+                       help="Eq. 12 over all samples pooled, or the mean per-trial RMSE that "
+                       "Table 1 reports (early stopping then uses it too)")
     train.add_argument("--scaling-weight", type=float, default=1e-4,
                        help="pull of the tuning scalings towards nominal")
     train.add_argument("--magnitude-weight", type=float, default=1e-2,
@@ -128,6 +131,7 @@ def train_command(args: argparse.Namespace) -> int:
     hyper = Hyperparameters(cell=args.cell, hidden=hidden, layers=args.layers,
                             dropout=args.dropout, learning_rate=args.lr,
                             batch_size=args.batch_size, decimation=args.decimation,
+                            loss=args.loss,
                             scaling_weight=args.scaling_weight,
                             magnitude_weight=args.magnitude_weight,
                             roughness_weight=args.roughness_weight)

@@ -34,6 +34,8 @@ EpochCallback = Callable[[int, float], None]
 
 GRADIENT_CLIP = 1.0
 """Largest gradient norm of a step: one violent batch must not undo the recurrent weights."""
+RMSE_FLOOR = 1e-6
+"""Normalised η: keeps the per-trial loss's square root differentiable at a perfect fit."""
 LR_FACTOR = 0.5
 """The learning rate is multiplied by this after `lr_patience` epochs without a better epoch."""
 
@@ -88,14 +90,21 @@ class _Split:
         self.mask = torch.as_tensor(data.mask[indices] & valid, device=device)
 
 
-def _masked_mse(predicted: torch.Tensor, measured: torch.Tensor,
-                mask: torch.Tensor) -> torch.Tensor:
+def _masked_mse(predicted: torch.Tensor, measured: torch.Tensor, mask: torch.Tensor,
+                per_trial: bool = False) -> torch.Tensor:
+    """Eq. 12 over the valid samples; `per_trial`: the square of the mean of each trial's RMSE
+    instead, the RMSE that Table 1 averages, in which a small trial counts as much as a large
+    one (pooled samples let the large industrial motions choose the fit)."""
     weights = mask.to(predicted.dtype)
-    return ((predicted - measured) ** 2 * weights).sum() / weights.sum().clamp(min=1.0)
+    squared = (predicted - measured) ** 2 * weights
+    if not per_trial:
+        return squared.sum() / weights.sum().clamp(min=1.0)
+    rmse = torch.sqrt(squared.sum(-1) / weights.sum(-1).clamp(min=1.0) + RMSE_FLOOR**2)
+    return rmse.mean() ** 2
 
 
 def _data_losses(outputs: dict[str, torch.Tensor], measured: torch.Tensor, mask: torch.Tensor,
-                 scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+                 scale: float, per_trial: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """(Eq. 12 of the prediction, the data term to minimise), η in units of `scale` (m).
 
     For the residual the two differ: its tuned model must stand on its own, so the scalings are
@@ -104,25 +113,32 @@ def _data_losses(outputs: dict[str, torch.Tensor], measured: torch.Tensor, mask:
     transport delay, which it reproduces less well than the exact kernel (peaks came out high).
     """
     eta = outputs["eta"] / scale
-    eq12 = _masked_mse(eta, measured, mask)
+    eq12 = _masked_mse(eta, measured, mask, per_trial)
     if "eta_tuned" not in outputs:
         return eq12, eq12
     tuned = outputs["eta_tuned"] / scale
     corrected = tuned.detach() + (eta - tuned)
-    return eq12, _masked_mse(tuned, measured, mask) + _masked_mse(corrected, measured, mask)
+    return eq12, (_masked_mse(tuned, measured, mask, per_trial)
+                  + _masked_mse(corrected, measured, mask, per_trial))
 
 
-def evaluate_rmse(net: SloshNet, data: Dataset, split: _Split, batch_size: int) -> float:
-    """RMSE (m) over every valid sample of `split`, the network in eval mode."""
+def evaluate_rmse(net: SloshNet, data: Dataset, split: _Split, batch_size: int,
+                  per_trial: bool = False) -> float:
+    """RMSE (m) over every valid sample of `split`, or with `per_trial` the mean of each trial's
+    RMSE; the network in eval mode."""
     net.eval()
-    squared, count = 0.0, 0.0
+    squared, count, trial_rmse = 0.0, 0.0, []
     with torch.no_grad():
         for start in range(0, split.acc.shape[0], batch_size):
             rows = slice(start, start + batch_size)
             eta = predict(net, data.model, split.acc[rows], data.dt)["eta"]
             weights = split.mask[rows].to(eta.dtype)
-            squared += float(((eta - split.eta[rows]) ** 2 * weights).sum())
+            errors = (eta - split.eta[rows]) ** 2 * weights
+            squared += float(errors.sum())
             count += float(weights.sum())
+            trial_rmse += torch.sqrt(errors.sum(-1) / weights.sum(-1).clamp(min=1.0)).tolist()
+    if per_trial:
+        return float(np.mean(trial_rmse))
     return math.sqrt(squared / max(count, 1.0))
 
 
@@ -147,6 +163,7 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     h = settings.hyper
+    per_trial = h.loss == "trials"
     fit_indices, selection_indices = data.selection_split(settings.selection_fraction)
     train_split = _Split(data, fit_indices, settings.device)
     selection = _Split(data, selection_indices, settings.device)
@@ -178,7 +195,7 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
         tqdm.write(f"{n_train} training, {selection.acc.shape[0]} selection trajectories "
                    f"(the {data.split_counts()['validation']} of validation are kept unseen); "
                    f"selection RMSE of the analytic model "
-                   f"{_analytic_rmse(data, selection) * 1e3:.4f} mm")
+                   f"{_analytic_rmse(data, selection, per_trial) * 1e3:.4f} mm")
     for epoch in range(start_epoch, settings.max_epochs):
         if stopped_early:
             break
@@ -192,7 +209,7 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
             index = torch.as_tensor(rows, device=settings.device)
             outputs = predict(net, data.model, train_split.acc[index], data.dt)
             data_loss, fit_loss = _data_losses(outputs, train_split.eta[index] / scale,
-                                               train_split.mask[index], scale)
+                                               train_split.mask[index], scale, per_trial)
             reg = regularisation(net, outputs, h)
             optimiser.zero_grad()
             (fit_loss + reg).backward()
@@ -201,7 +218,7 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
             data_loss_sum += data_loss.item() * len(rows)
             reg_sum += reg.item() * len(rows)
             bar.set_postfix(eq12=f"{data_loss.item():.4f}", reg=f"{reg.item():.4f}")
-        selection_rmse = evaluate_rmse(net, data, selection, max(h.batch_size, 64))
+        selection_rmse = evaluate_rmse(net, data, selection, max(h.batch_size, 64), per_trial)
         record = {"epoch": epoch + 1, "train_loss": data_loss_sum / n_train,
                   "train_regularisation": reg_sum / n_train, "selection_rmse_m": selection_rmse,
                   "learning_rate": optimiser.param_groups[0]["lr"]}
@@ -233,11 +250,11 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
                        stopped_early=stopped_early)
 
 
-def _analytic_rmse(data: Dataset, split: _Split) -> float:
+def _analytic_rmse(data: Dataset, split: _Split, per_trial: bool) -> float:
     """RMSE (m) of the dataset's analytic prediction over the split's valid samples: the figure
     the selection RMSE of each epoch is to beat."""
     model = torch.as_tensor(data.eta_model[split.indices], device=split.eta.device)
-    return math.sqrt(float(_masked_mse(model, split.eta, split.mask)))
+    return math.sqrt(float(_masked_mse(model, split.eta, split.mask, per_trial)))
 
 
 def _state_copy(net: SloshNet) -> dict[str, torch.Tensor]:
