@@ -55,9 +55,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     train.add_argument("--dropout", type=float, default=0.0)
     train.add_argument("--lr", type=float, default=3e-3, help="initial Adam learning rate")
     train.add_argument("--batch-size", type=int, default=64)
-    train.add_argument("--loss", choices=("samples", "trials"), default="samples",
-                       help="Eq. 12 over all samples pooled, or the mean per-trial RMSE that "
-                       "Table 1 reports (early stopping then uses it too)")
+    train.add_argument("--loss", choices=("samples", "trials"), default="trials",
+                       help="the mean per-trial RMSE that Table 1 reports, squared (default; "
+                       "early stopping uses it too), or Eq. 12 over all samples pooled")
     train.add_argument("--scaling-weight", type=float, default=1e-4,
                        help="pull of the tuning scalings towards nominal")
     train.add_argument("--magnitude-weight", type=float, default=1e-2,

@@ -46,7 +46,7 @@ class Hyperparameters(BaseModel):
     batch_size: int = Field(default=64, ge=1, le=4096)
     decimation: int = Field(default=5, ge=1, le=50, description="controller samples per step")
     loss: Literal["samples", "trials"] = Field(
-        default="samples", description="Eq. 12 over all samples pooled, or per trial (the mean "
+        default="trials", description="Eq. 12 over all samples pooled, or per trial (the mean "
         "of each trial's RMSE, squared: what Table 1 reports, every trial weighing the same)")
     # Small: at 1e-2 the pull on the twin's damping (log 0.55)² outweighed the data term.
     scaling_weight: float = Field(default=1e-4, ge=0.0,
