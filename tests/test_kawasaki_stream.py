@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import socket
 import time
 from collections.abc import AsyncIterator, Iterator
 
@@ -422,3 +423,29 @@ async def test_an_abort_before_the_stream_starts_is_not_lost(emulator: Emulator,
         await robot.reset()
         again = await robot.run(cycloid(0.03, 0.3), start).wait()
         assert again.completed, again.reason
+
+
+def test_a_client_that_stops_reading_never_freezes_the_controller(emulator: Emulator,
+                                                                  krnx: EmulatorKrnx) -> None:
+    """EmulatorKrnx reads only inside its calls, so an idle daemon stops reading the cyclic
+    data. A blocking send froze the tick thread once the socket buffers were full (two idle
+    minutes), and with it the twin's liquid and camera. The controller drops cyclic frames
+    instead, as UDP would, and keeps the byte stream whole."""
+    assert emulator.rtc_server is not None
+    server_side = emulator.rtc_server._client
+    assert server_side is not None
+    server_side.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # full in a second
+    first = krnx.get_cur_motion_data_ex(0)
+    start_tick = emulator.latest_motion().tick  # type: ignore[union-attr]
+    deadline = time.monotonic() + 30
+    while emulator.rtc_server.cyclic_dropped < 50:  # silent: the client makes no call
+        assert time.monotonic() < deadline, "the socket never filled"
+        time.sleep(0.05)
+    ticking = emulator.latest_motion().tick  # type: ignore[union-attr]
+    time.sleep(0.5)
+    assert emulator.latest_motion().tick >= ticking + 50  # type: ignore[union-attr]
+    assert ticking > start_tick
+    # the client reads on: every frame it gets is whole, and the newest is current
+    motion = krnx.get_cur_motion_data_ex(0)
+    assert motion.ang == pytest.approx(first.ang, abs=1e-9)
+    assert emulator.clock_restarts == 0

@@ -4,7 +4,11 @@ One client at a time on loopback TCP (a new connection replaces the old one). Th
 answers JSON requests and queues compensation samples; the tick thread also takes whatever has
 arrived before each tick (`receive_pending()`), as a real controller reads the wire in its own
 cycle, so a sample that has arrived is in the FIFO however late the reader thread is scheduled.
-The tick thread calls `publish()` with the cyclic state after every tick. The last two minutes of
+The tick thread calls `publish()` with the cyclic state after every tick, and must never block on
+it: the real controller sends cyclic data over UDP, whatever the client does. So nothing is
+written with a blocking send; bytes the socket cannot take yet wait in a buffer, and while any
+wait, a new cyclic frame is dropped (`cyclic_dropped`), as a datagram to a client that does not
+read would be. Replies are never dropped. The last two minutes of
 samples received are recorded with their arrival times, so tests can prove what was (and was not)
 sent.
 """
@@ -88,6 +92,8 @@ class RtcServer(Listener):
         self._client: socket.socket | None = None
         self._reader = FrameReader()
         self._send_lock = threading.Lock()
+        self._unsent = bytearray()  # bytes for the client that its socket could not take yet
+        self.cyclic_dropped = 0  # cyclic frames not sent: the client was not reading
         # held while frames are read and applied, and by drop_link: a sample is either applied
         # (and recorded) before the drop, or discarded with the dropped connection; reading under
         # it keeps the two readers (reader thread, tick thread) from reordering the byte stream
@@ -108,13 +114,39 @@ class RtcServer(Listener):
 
     def publish(self, state: CyclicState) -> None:
         client = self._client
-        if client is None:
-            return
-        try:
-            with self._send_lock:
-                client.sendall(state_frame(state, self.cyclic_kind).pack())
-        except OSError:
+        if client is not None:
+            self._send(client, state_frame(state, self.cyclic_kind).pack(), droppable=True)
+
+    def _send(self, client: socket.socket, frame: bytes = b"", *, droppable: bool) -> None:
+        """Queue `frame` for `client` and write what its socket takes now, without blocking (an
+        empty frame only flushes). A droppable (cyclic) frame is dropped while older bytes wait:
+        an EmulatorKrnx client reads only inside its calls, so an idle one stops reading, and a
+        blocking send would freeze the tick thread (seen after two idle minutes)."""
+        lost = False
+        with self._send_lock:
+            if self._client is not client:
+                return
+            try:
+                if droppable and not self._flush(client):
+                    self.cyclic_dropped += 1
+                    return
+                self._unsent += frame
+                self._flush(client)
+            except OSError:
+                lost = True
+        if lost:
             self._disconnect(client)
+
+    def _flush(self, client: socket.socket) -> bool:
+        """Write unsent bytes until the socket would block (call with the send lock held);
+        whether all went."""
+        while self._unsent:
+            try:
+                sent = client.send(self._unsent, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return False
+            del self._unsent[:sent]
+        return True
 
     def _disconnect(self, only: socket.socket | None = None) -> None:
         with self._send_lock:
@@ -122,6 +154,7 @@ class RtcServer(Listener):
             if client is None or (only is not None and client is not only):
                 return
             self._client = None
+            self._unsent.clear()
         with contextlib.suppress(OSError):
             client.shutdown(socket.SHUT_RDWR)
         client.close()
@@ -149,6 +182,7 @@ class RtcServer(Listener):
                 readable, _, _ = select.select([client], [], [], 0.1)
                 if readable and not self._receive(client):
                     break
+                self._send(client, droppable=False)  # a reply left over while ticks are stalled
         except (OSError, ValueError):  # closed under select by a drop
             pass
         self._disconnect(client)
@@ -171,8 +205,7 @@ class RtcServer(Listener):
                             self._sample(payload)
                         elif kind == JSON:
                             reply = self._request(parse_json(payload))
-                            with self._send_lock:
-                                client.sendall(json_frame(reply))
+                            self._send(client, json_frame(reply), droppable=False)
             except (OSError, ProtocolError):
                 pass
         self._disconnect(client)
