@@ -151,6 +151,7 @@ def test_the_lead_follows_the_planning_times_seen() -> None:
     assert lead.lead_s == 0.6  # never beyond the ceiling
 
 
+@pytest.mark.slow
 def test_the_simulated_daemon_damps_between_trials_and_still_confirms_the_settle(
         tmp_path) -> None:
     """Two back-to-back 0.6 m time-optimal moves (with alternate, the second runs back) on the

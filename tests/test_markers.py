@@ -14,7 +14,7 @@ A module's own class that runs `labd run` (test_systemd's Service) counts too.""
 
 
 def _starters(tree: ast.Module) -> set[str]:
-    names = {alias.asname or alias.name for node in tree.body
+    names = {alias.asname or alias.name for node in ast.walk(tree)  # local imports too
              if isinstance(node, ast.ImportFrom) and node.module in STARTERS
              for alias in node.names if alias.name in STARTERS[node.module]}
     return names | {node.name for node in tree.body if isinstance(node, ast.ClassDef)
