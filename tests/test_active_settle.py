@@ -64,14 +64,20 @@ def test_frames_on_the_grid_mark_the_gaps() -> None:
     assert frames_on_grid([], [], start, CAMERA_DT).size == 0
 
 
-async def test_a_trusted_estimate_runs_a_damping_move_back_to_the_pose() -> None:
+async def _settle_after_a_fast_move(**options: Any) -> tuple[Any, FakeRobot]:
+    """settle_actively on 0.3 s of frames of the liquid after a fast move, and the robot."""
     monitor, robot = SettleMonitor(), FakeRobot()
     _state_after_fast_move()
     end = time.monotonic_ns() - int(0.3e9)
     _sloshing_frames(monitor, end, 0.3)
     outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
                                     robot=robot, pose=HOME, last_motion_end_ns=end,
-                                    lead=LeadBudget(ceiling_s=LEAD_S))
+                                    lead=LeadBudget(ceiling_s=LEAD_S), **options)
+    return outcome, robot
+
+
+async def test_a_trusted_estimate_runs_a_damping_move_back_to_the_pose() -> None:
+    outcome, robot = await _settle_after_a_fast_move()
     assert outcome.damped, outcome.reason
     assert robot.runs == ["damping"] and outcome.move_s > 0
     assert robot.position.distance_to(HOME) < 1e-9  # back where it started
@@ -88,13 +94,7 @@ async def test_the_move_is_planned_for_where_the_arm_starts_after_its_delay(
         return decide(*args, lead_s=lead_s, **kwargs)
 
     monkeypatch.setattr(active_settle, "decide", spy)
-    monitor, robot = SettleMonitor(), FakeRobot()
-    _state_after_fast_move()
-    end = time.monotonic_ns() - int(0.3e9)
-    _sloshing_frames(monitor, end, 0.3)
-    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
-                                    robot=robot, pose=HOME, last_motion_end_ns=end,
-                                    lead=LeadBudget(ceiling_s=LEAD_S), actuation_delay_s=0.054)
+    outcome, _ = await _settle_after_a_fast_move(actuation_delay_s=0.054)
     assert leads == [pytest.approx(LEAD_S + 0.054)]
     assert outcome.damped, outcome.reason
 
