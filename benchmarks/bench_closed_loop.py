@@ -134,32 +134,29 @@ def time_optimal(name: str, truth: LiquidTruth, models: dict) -> None:
               f"{len(result.iterations)} iterations, {per_iter:.2f} s/iteration "
               f"({per_iter / plain_s:.1f}× the plain plan), converged {result.converged}")
     loop = LearningLoop(LearnSpec(target="time", eta_max=ETA_MAX, trials=5), MODEL)
-    recipe = loop.first_plan()
     start = time.perf_counter()
-    while True:
-        step = loop.observe(measure(truth, np.asarray(recipe.a)))
-        if step.done:
-            break
-        recipe = step.next_recipe
-    replan_s = (time.perf_counter() - start) / len(loop.records)
+    learn_offline(loop, truth)
+    plan_s = (time.perf_counter() - start) / len(loop.records)
     trail = ", ".join(f"{r.duration_s:.3f} s/{r.measured_peak_m * 1e3:.2f} mm"
                       for r in loop.records)
     final = loop.records[-1]
     print(f"    learning (ILC): {len(loop.records)} trials [{trail}]; final "
           f"{final.duration_s:.3f} s = {final.duration_s / bound:.3f}× the bound, "
-          f"{'in band' if final.in_band else 'NOT in band'}; {replan_s:.2f} s per update")
+          f"{'in band' if final.in_band else 'NOT in band'}; {plan_s:.2f} s per plan")
+
+
+def learn_offline(loop: LearningLoop, truth: LiquidTruth) -> None:
+    """Run `loop` to its end with the twin's truth as the plant, offline."""
+    recipe = loop.first_plan()
+    while not (step := loop.observe(measure(truth, np.asarray(recipe.a)))).done:
+        recipe = step.next_recipe
 
 
 def slosh(name: str, truth: LiquidTruth) -> None:
     problem = OCPProblem(goal="slosh", distance=0.6, duration=1.5, eta_max=ETA_MAX)
     peak, residual = peaks(truth, plan(problem))
     loop = LearningLoop(LearnSpec(target="slosh", duration=1.5, trials=4), MODEL)
-    recipe = loop.first_plan()
-    while True:
-        step = loop.observe(measure(truth, np.asarray(recipe.a)))
-        if step.done:
-            break
-        recipe = step.next_recipe
+    learn_offline(loop, truth)
     trail = ", ".join(f"{r.measured_peak_m * 1e3:.2f}/{r.measured_residual_m * 1e3:.2f}/"
                       f"{r.measured_cost:.3f}" for r in loop.records)
     print(f"  slosh at 1.5 s: analytic measured peak {peak * 1e3:.2f} mm, residual "
