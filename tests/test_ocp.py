@@ -92,6 +92,25 @@ def test_hit_endpoints_lands_exactly_at_rest_at_the_distance() -> None:
     assert abs(v[-1]) < 1e-13 and s[-1] == pytest.approx(0.6, abs=1e-13)
 
 
+@settings(max_examples=60, deadline=None)
+@given(miss_s=st.floats(-1e-6, 1e-6), miss_v=st.floats(-1e-6, 1e-6))
+def test_landing_a_time_optimal_motion_that_missed_keeps_it_within_the_limits(
+        time_optimal, miss_s: float, miss_v: float) -> None:
+    """A solver that meets the end conditions only to 1e-6 m and 1e-6 m/s (the learned model's
+    dense programs reach about 1e-7) leaves a time-optimal motion, which leaves and reaches rest
+    at the jerk limit, within every limit once landed: the correction costs the ends nothing."""
+    problem, recipe = time_optimal
+    a = np.asarray(recipe.a)
+    n = len(a)
+    # A velocity miss as a solver leaves it, spread smoothly over the motion.
+    bump = np.sin(np.pi * np.arange(n) / (n - 1)) ** 2
+    missed = a + miss_v * bump / (bump.sum() * problem.dt)
+    landed = hit_endpoints(missed, problem.dt, problem.distance + miss_s)
+    Recipe.from_acceleration("landed", landed, limits=problem.limits)  # raises if any breaks
+    jerk = np.abs(np.diff(landed)) / problem.dt
+    assert jerk[[0, -1]].max() <= problem.limits.j_max * (1 - 1e-7)
+
+
 def test_time_optimal_is_feasible_and_one_sample_shorter_is_not(time_optimal) -> None:
     problem, recipe = time_optimal
     assert_satisfies_everything(problem, recipe)

@@ -3,18 +3,22 @@ plans are known (`tests/onnx_models.py`)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from labd.scheduler.placement import Workspace
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.models.learned import LearnedModel, ModelCardError
 from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem, plan
+from plans.ocp import learned as learned_module
 from plans.ocp.feasibility import shortest_reach
 from plans.ocp.learned import LearnedJudge, plan_on_learned
-from plans.recipe import Limits
+from plans.ocp.program import ConvexProgram, ProgramResult
+from plans.recipe import Limits, Recipe
 from tests.onnx_models import static_tilt_coefficient, write_model
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -97,6 +101,34 @@ def test_every_kept_step_is_confirmed_by_the_learned_model(
     meta = learned.recipe.meta
     assert meta["learned_model"]["architecture"] == "residual"
     assert set(meta["predicted_peaks_m"]) == {"analytic", "residual"}
+
+
+@pytest.mark.parametrize("name", ["residual", "tilt"])
+def test_a_step_the_solver_leaves_over_a_limit_is_refused_and_the_plan_validates(
+        models: dict[str, LearnedModel], name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The SCP programs keep their margin on the limits only to the solver's tolerance, loose on
+    their dense rows (the "jerk[346] = 100" refusal). Here every SCP solve comes back with its
+    first sample a hair over the jerk limit: each step is refused, and the plan still passes the
+    checks `queue.add` makes, its meta included."""
+    # A limit the analytic warm start already keeps on both models: the steps are all refused.
+    problem = OCPProblem(goal="slosh", distance=0.6, duration=1.5, eta_max=0.01)
+    solve = learned_module._solve_or_raise
+
+    def over_the_jerk_limit(program: ConvexProgram, what: str) -> ProgramResult:
+        result = solve(program, what)
+        x = result.x.copy()
+        x[1] = problem.limits.j_max * problem.dt * (1 + 1e-5)  # a_0 = 0, so jerk_1 is a_1/dt
+        return replace(result, x=x)
+
+    monkeypatch.setattr(learned_module, "_solve_or_raise", over_the_jerk_limit)
+    learned = plan_on_learned(problem, models[name], max_iter=3)
+    steps = [it for it in learned.iterations if it.stage in ("min peak", "slosh")]
+    assert steps and not any(it.accepted for it in steps)
+    assert all(it.detail["objective"] is None for it in steps)  # JSON has no inf
+    queued = Recipe.model_validate_json(learned.recipe.to_json(),
+                                        context={"limits": problem.limits})
+    assert Workspace().misfit(queued) is None
+    assert queued.meta["learned_iterations"] == learned.recipe.meta["learned_iterations"]
 
 
 def test_hybrid_plans_on_a_learned_model_keep_the_shaper(

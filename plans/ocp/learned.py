@@ -12,9 +12,10 @@ what was learned takes one of two routes, by architecture:
 - **residual** and **blackbox**: η is not linear in the motion. Sequential convex programming:
   linearise the learned model around the current plan (the Jacobian by finite differences, one
   batched onnxruntime call), solve the convex program with |η_lin| bounded inside a trust region
-  |a − a_k| ≤ r, and accept the step only if the learned model itself, re-run on the new motion,
-  confirms the improvement (ratio test; the region grows on a good step and shrinks on a bad
-  one). The time goal bisects on the number of samples over SCP min-peak probes, then polishes the
+  |a − a_k| ≤ r, and accept the step only if it passes the recipe's limit check (the solver's
+  tolerance on these dense programs can eat the limits' margin) and the learned model itself,
+  re-run on the new motion, confirms the improvement (ratio test; the region grows on a good
+  step and shrinks on a bad one). The time goal bisects on the number of samples over SCP min-peak probes, then polishes the
   motion at the shortest duration by SCP on the slosh cost.
 
 Every recipe is verified against the learned model (|η| ≤ eta_max over motion and settle window)
@@ -32,7 +33,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from pydantic import JsonValue
+from pydantic import JsonValue, ValidationError
 from scipy.linalg import toeplitz
 
 from plans.models import MSDModel
@@ -84,14 +85,15 @@ program (see `_eta_rows`)."""
 class Iteration:
     """One step of the outer loop: its `stage` ("fixed point", "min peak" or "slosh"), the
     duration (s) planned, the learned model's peak (m) for it, whether the step was kept, and what
-    moved (scalings, or the trust radius in m/s² and the learned objective)."""
+    moved (scalings, or the trust radius in m/s² and the learned objective: None for a step
+    refused outright, over eta_max on the learned model or failing the recipe check)."""
 
     stage: str
     index: int
     duration_s: float
     learned_peak_m: float
     accepted: bool
-    detail: dict[str, float]
+    detail: dict[str, float | None]
 
 
 @dataclass(frozen=True)
@@ -228,7 +230,13 @@ def plan_on_learned(problem: OCPProblem, model: LearnedModel, name: str | None =
         "predicted_peaks_m": peaks,
         "planning_time_s": elapsed,
     }
-    recipe = recipe.model_copy(update={"meta": meta})
+    # Validated afresh, meta included, as `queue.add` will validate it.
+    try:
+        recipe = Recipe.from_arrays(recipe.name, recipe.s, recipe.v, recipe.a, dt=recipe.dt,
+                                    settle_s=recipe.settle_s, meta=meta, limits=problem.limits)
+    except ValidationError as exc:
+        raise SolverError(f"the plan on {model.name!r} fails the recipe check, no recipe "
+                          f"emitted: {exc.errors()[0]['msg']}") from exc
     return LearnedPlan(recipe, method, iterations, converged, peaks, elapsed)
 
 
@@ -346,28 +354,47 @@ def _solve_or_raise(program: ConvexProgram, what: str) -> ProgramResult:
     return result
 
 
+def passes_recipe_check(problem: OCPProblem, acc: FloatArray) -> bool:
+    """Whether the motion `acc` (m/s², ending at rest at the distance) passes the recipe's limit
+    check: the one `queue.add` and the stream layer apply, to rounding."""
+    try:
+        Recipe.from_acceleration("candidate", acc, settle_s=problem.settle,
+                                 limits=problem.limits)
+    except ValidationError:
+        return False
+    return True
+
+
 def _trust_region(value: Callable[[FloatArray], float],
                   model_step: Callable[[FloatArray, float], tuple[FloatArray, float,
                                                                   ProgramResult]],
                   start: FloatArray, max_iter: int, radius: float,
                   log: list[Iteration], stage: str, duration: float,
-                  peak_of: Callable[[FloatArray], float]) -> tuple[FloatArray, float,
-                                                                   ProgramResult | None]:
+                  peak_of: Callable[[FloatArray], float],
+                  admissible: Callable[[FloatArray], bool]) -> tuple[FloatArray, float,
+                                                                     ProgramResult | None]:
     """Minimise `value` (the learned model's objective) from `start` by convex model steps.
 
     `model_step(a, r)` solves the linearised program around `a` within radius `r` and returns the
     new motion, the value the linear model predicts for it, and the solve. A step is kept only if
-    `value` (re-run on the learned model) falls; the ratio of actual to predicted decrease adapts
-    the radius. Returns the best motion, its value and the last solve.
+    it is `admissible` (the recipe check) and `value` (re-run on the learned model) falls; the
+    ratio of actual to predicted decrease adapts the radius. Returns the best motion, its value
+    and the last solve.
+
+    The recipe check is asked of every step because the programs' margin on the limits is only
+    as good as the solver's tolerance, which on these dense programs is far looser than on the
+    analytic ones: a step the solver left a hair over a limit is refused like one the learned
+    model refuses, so whatever this returns is a motion `start` or a checked step.
     """
     a, current, last = start, value(start), None
     for _ in range(max_iter):
         candidate, predicted, last = model_step(a, radius)
-        actual = value(candidate)
+        actual = value(candidate) if admissible(candidate) else math.inf
         expected = current - predicted
         accepted = actual < current and expected > 0
         log.append(Iteration(stage, len(log), duration, peak_of(candidate), accepted,
-                             {"trust_radius": radius, "objective": actual}))
+                             {"trust_radius": radius,
+                              "objective": actual if math.isfinite(actual) else None}))
         if accepted:
             ratio = (current - actual) / expected
             improvement = (current - actual) / max(abs(current), 1e-12)
@@ -411,7 +438,8 @@ def _scp_min_peak(problem: OCPProblem, judge: LearnedJudge, n_intervals: int,
     radius = 0.25 * problem.limits.a_max
     duration = n_intervals * problem.dt
     a, peak, result = _trust_region(judge.peak, model_step, start, max_iter, radius, log,
-                                    "min peak", duration, judge.peak)
+                                    "min peak", duration, judge.peak,
+                                    lambda acc: passes_recipe_check(problem, acc))
     if result is None:
         raise SolverError("the learned min-peak SCP made no step")
     return Probe(n_intervals, peak, a, result)
@@ -471,7 +499,8 @@ def _scp_slosh(problem: OCPProblem, judge: LearnedJudge, n_intervals: int, start
 
     radius = 0.25 * problem.limits.a_max
     a, cost, _ = _trust_region(value, model_step, start, max_iter, radius, log,
-                               "slosh", n_intervals * dt, judge.peak)
+                               "slosh", n_intervals * dt, judge.peak,
+                               lambda acc: passes_recipe_check(problem, acc))
     return a, cost
 
 

@@ -108,13 +108,19 @@ def terminal_map(n_samples: int, dt: float) -> FloatArray:
 def hit_endpoints(acc: FloatArray, dt: float, distance: float) -> FloatArray:
     """`acc` with a_0 = a_N = 0, corrected by the least change that makes v_N = 0, s_N = distance.
 
-    Solvers meet equality constraints to their tolerance (about 1e-9); this makes them hold to
-    rounding, so the recipe ends exactly at rest at the requested distance.
+    Solvers meet equality constraints to their tolerance (about 1e-9, 1e-7 on the learned
+    model's dense programs); this makes them hold to rounding, so the recipe ends exactly at rest
+    at the requested distance. The change is least in a norm weighted by k·(N − k), so it fades
+    to nothing at both ends. There a time-optimal motion leaves and reaches rest at the jerk limit,
+    and the plain least change, largest at the first sample (where s_N weighs most), would spend
+    the planners' whole margin on the jerk: a 1e-7 m miss is about 1e-4 m/s³ of jerk there.
     """
     a = np.array(acc, dtype=np.float64)
     a[0] = a[-1] = 0.0
     full = terminal_map(len(a), dt)
     interior = full[:, 1:-1]
+    k = np.arange(1, len(a) - 1)
+    weight = k * (len(a) - 1 - k) / (len(a) - 1) ** 2
     miss = np.array([0.0, distance]) - full @ a
-    a[1:-1] += interior.T @ np.linalg.solve(interior @ interior.T, miss)
+    a[1:-1] += weight * (interior.T @ np.linalg.solve((interior * weight) @ interior.T, miss))
     return a
