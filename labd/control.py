@@ -15,8 +15,9 @@ class RunStateError(RuntimeError):
 class RunControl(Protocol):
     """The scheduler as the API drives it.
 
-    Each method requests a change and returns promptly (the API answers requests one at a time);
-    the scheduler carries the change out and announces it on the PUB `state` topic.
+    Each method requests a change and returns promptly (the API makes the run's changes one at a
+    time, in the order it validated them); the scheduler carries the change out and announces it
+    on the PUB `state` topic.
     """
 
     async def status(self) -> dict[str, JsonValue]:

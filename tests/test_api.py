@@ -10,6 +10,7 @@ import asyncio
 import json
 import threading
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -617,3 +618,54 @@ def test_a_learning_campaign_is_planned_at_the_door_and_a_bad_learn_table_refuse
         client.call("queue.add", {"campaign": {"name": "bad", "policy": {"learn": {
             "target": "slosh", "duration": 0.2, "trials": 2}, "settle": still}}})
     assert server.inspector.dump() == before
+
+
+def test_other_clients_are_answered_while_a_learning_campaign_is_planned(
+        server: ServerThread, client: Client, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first plan (1–3 s) holds up only the queue's lane: a status, a queue.list and a pause
+    from another client are answered while it is being made, and a queue.add validated meanwhile
+    lands after the learning campaign, in the order the two were validated."""
+    import labd.api.handlers as handlers
+    import labd.scheduler.learning as learning
+
+    planning, release, validated = threading.Event(), threading.Event(), threading.Event()
+    first_plan, validate = learning.first_plan, handlers.validate_params
+
+    def held_first_plan(*args: Any) -> Recipe:
+        planning.set()
+        assert release.wait(120), "the test never released the plan"
+        return first_plan(*args)
+
+    def noting_validate(model: Any, params: Any, limits: Any) -> Any:
+        checked = validate(model, params, limits)
+        if isinstance(params, dict) and params.get("name") == "after":
+            validated.set()
+        return checked
+
+    def add(params: dict[str, Any]) -> Any:
+        with Client(server.endpoint, timeout_s=120) as own:
+            return own.call("queue.add", params)
+
+    monkeypatch.setattr(learning, "first_plan", held_first_plan)
+    monkeypatch.setattr(handlers, "validate_params", noting_validate)
+    learn = {"campaign": {"name": "held", "policy": {
+        "learn": {"target": "time", "eta_max": 0.005, "trials": 2},
+        "settle": {"threshold_m": 0.0001}}}}
+    state = server.control.state
+    with ThreadPoolExecutor(2) as pool, Client(server.endpoint, timeout_s=30) as other:
+        held = pool.submit(add, learn)
+        try:
+            assert planning.wait(60), "the first plan never started"
+            assert other.call("status")["queue"].get("queued", 0) == 0
+            assert other.call("queue.list")["items"] == []
+            assert other.call("run.pause", {"immediate": False})["state"] == "paused"
+            after = pool.submit(add, add_params(recipe=recipe("after"), name="after"))
+            assert validated.wait(60), "the second queue.add never reached the handlers"
+            assert not held.done()  # all of the above was answered while the plan waited
+        finally:
+            release.set()
+            server.control.state = state
+        first, second = held.result(120), after.result(120)
+    listed = client.call("queue.list")["items"]
+    assert [i["id"] for i in listed] == [*first["item_ids"], *second["item_ids"]]
+    assert [i["recipe_name"] for i in listed] == ["held-1", "held-1", "after"]

@@ -3,11 +3,19 @@
 Each method first validates its params (a bad request fails there, before anything is touched),
 then makes one journal call or one run-control call. Journal and run-control refusals become the
 application error codes, so a client can tell "no such item" from "not now".
+
+The server answers clients side by side, so the methods that change something take a lane: the
+queue's (add, remove, move, clear) or the run's (start, stop, pause, resume, abort). A lane is
+a first-come lock taken right after the params are validated, so the changes in it are made one
+at a time in the order they were validated: a `queue.add` that waits for a learning campaign's
+first plan lands after it, never before. Reads take no lane and are answered meanwhile; a pause is
+not held up by a plan.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -68,24 +76,25 @@ class Handlers:
         self._limits = limits
         self._workspace = workspace if workspace is not None else Workspace()
         self._events = events
-        self._methods: dict[str, tuple[type[Params], Method]] = {
-            "status": (NoParams, self.status),
-            "queue.add": (QueueAddParams, self.queue_add),
-            "queue.list": (QueueListParams, self.queue_list),
-            "queue.get": (QueueGetParams, self.queue_get),
-            "queue.remove": (QueueRemoveParams, self.queue_remove),
-            "queue.move": (QueueMoveParams, self.queue_move),
-            "queue.clear": (QueueClearParams, self.queue_clear),
-            "queue.start": (NoParams, self.queue_start),
-            "queue.stop": (NoParams, self.queue_stop),
-            "run.pause": (RunPauseParams, self.run_pause),
-            "run.resume": (NoParams, self.run_resume),
-            "run.abort": (NoParams, self.run_abort),
-            "history.list": (HistoryListParams, self.history_list),
-            "results.list": (ResultsListParams, self.results_list),
-            "results.summary": (ResultsSummaryParams, self.results_summary),
-            "recipe.validate": (RecipeValidateParams, self.recipe_validate),
-            "plan.preview": (PlanPreviewParams, self.plan_preview),
+        queue, run = asyncio.Lock(), asyncio.Lock()
+        self._methods: dict[str, tuple[type[Params], Method, asyncio.Lock | None]] = {
+            "status": (NoParams, self.status, None),
+            "queue.add": (QueueAddParams, self.queue_add, queue),
+            "queue.list": (QueueListParams, self.queue_list, None),
+            "queue.get": (QueueGetParams, self.queue_get, None),
+            "queue.remove": (QueueRemoveParams, self.queue_remove, queue),
+            "queue.move": (QueueMoveParams, self.queue_move, queue),
+            "queue.clear": (QueueClearParams, self.queue_clear, queue),
+            "queue.start": (NoParams, self.queue_start, run),
+            "queue.stop": (NoParams, self.queue_stop, run),
+            "run.pause": (RunPauseParams, self.run_pause, run),
+            "run.resume": (NoParams, self.run_resume, run),
+            "run.abort": (NoParams, self.run_abort, run),
+            "history.list": (HistoryListParams, self.history_list, None),
+            "results.list": (ResultsListParams, self.results_list, None),
+            "results.summary": (ResultsSummaryParams, self.results_summary, None),
+            "recipe.validate": (RecipeValidateParams, self.recipe_validate, None),
+            "plan.preview": (PlanPreviewParams, self.plan_preview, None),
         }
 
     @property
@@ -98,10 +107,12 @@ class Handlers:
         if entry is None:
             raise RpcError(ErrorCode.METHOD_NOT_FOUND, f"method {method[:100]!r} not found",
                            {"methods": list(self.methods)})
-        model, handler = entry
+        model, handler, lane = entry
         args = validate_params(model, params, self._limits)
+        # No await between the validation and taking the lane: the order is the validation's.
         try:
-            return await handler(args)
+            async with lane or contextlib.nullcontext():
+                return await handler(args)
         except NotFoundError as exc:
             raise RpcError(ErrorCode.NOT_FOUND, str(exc)) from None
         except (ConflictError, RunStateError) as exc:

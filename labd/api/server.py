@@ -1,10 +1,12 @@
-"""The JSON-RPC server: a ROUTER socket on `zmq.asyncio`, answering one request at a time.
+"""The JSON-RPC server: a ROUTER socket on `zmq.asyncio`, answering each request in its own task.
 
 REQ clients send [identity, "", request]; DEALER clients send [identity, request] or the same
-with the empty delimiter. The reply goes back with the same envelope. Requests are answered in
-arrival order, so two calls from one client act in the order they were sent. Nothing a client
-sends can stop the loop: every failure becomes an error reply (or, for a notification, a log
-line).
+with the empty delimiter. The reply goes back with the same envelope. One client's requests are
+answered in the order it sent them, so two calls from one client act in that order; requests from
+different clients are answered side by side, so a slow one (a learning campaign's first plan at
+`queue.add`) holds up nobody else. The handlers keep the mutations in order (`Handlers.call`).
+Nothing a client sends can stop the loop: every failure becomes an error reply (or, for a
+notification, a log line).
 
 With CURVE (`labd.api.curve`) each message carries its sender's public key; a read-only key's call
 to anything but `READ_ONLY_METHODS` is answered with FORBIDDEN before its params are looked at.
@@ -13,6 +15,7 @@ to anything but `READ_ONLY_METHODS` is answered with FORBIDDEN before its params
 from __future__ import annotations
 
 import asyncio
+import functools
 
 import structlog
 import zmq
@@ -29,6 +32,10 @@ from labd.api.protocol import (
 )
 
 log = structlog.get_logger("labd.api")
+
+MAX_IN_FLIGHT = 64
+"""Requests being answered at once; beyond it the server reads no more until one is answered, and
+ZeroMQ's queues hold the rest, as they held everything behind the one request answered before."""
 
 OFF_LOOP_BYTES = 64 * 1024
 """Frames larger than this are parsed on a worker thread. A 60 s recipe is about 1 MB of JSON and
@@ -50,12 +57,48 @@ class ApiServer:
         self._guard = guard
 
     async def serve_forever(self) -> None:
-        """Answer requests until cancelled."""
-        while True:
-            frames, role = await self._receive()
+        """Answer requests until cancelled, each in its own task, a client's in its order."""
+        slots = asyncio.Semaphore(MAX_IN_FLIGHT)
+        latest: dict[bytes, asyncio.Task[None]] = {}  # by ROUTER identity: a client's last
+        answering: set[asyncio.Task[None]] = set()
+
+        def forget(identity: bytes, task: asyncio.Task[None]) -> None:
+            answering.discard(task)
+            if latest.get(identity) is task:
+                del latest[identity]
+
+        try:
+            while True:
+                await slots.acquire()
+                try:
+                    frames, role = await self._receive()
+                except BaseException:
+                    slots.release()
+                    raise
+                identity = frames[0]
+                task = asyncio.create_task(self._serve(frames, role, latest.get(identity), slots))
+                latest[identity] = task
+                answering.add(task)
+                task.add_done_callback(functools.partial(forget, identity))
+        finally:
+            for task in answering:
+                task.cancel()
+            await asyncio.gather(*answering, return_exceptions=True)
+
+    async def _serve(self, frames: list[bytes], role: Role | None,
+                     after: asyncio.Task[None] | None, slots: asyncio.Semaphore) -> None:
+        """Answer one request once the same client's previous one (`after`) is answered."""
+        try:
+            if after is not None:
+                await asyncio.wait([after])
             reply = await self.reply_to(frames, role)
             if reply is not None:
                 await self._router.send_multipart(reply)
+        except Exception:
+            # A reply that cannot be sent (the socket closing) must not go unseen in a task.
+            log.exception("api.reply_failed")
+        finally:
+            slots.release()
 
     async def _receive(self) -> tuple[list[bytes], Role | None]:
         if self._guard is None:

@@ -15,8 +15,8 @@ what was learned takes one of two routes, by architecture:
   |a − a_k| ≤ r, and accept the step only if it passes the recipe's limit check (the solver's
   tolerance on these dense programs can eat the limits' margin) and the learned model itself,
   re-run on the new motion, confirms the improvement (ratio test; the region grows on a good
-  step and shrinks on a bad one). The time goal bisects on the number of samples over SCP min-peak probes, then polishes the
-  motion at the shortest duration by SCP on the slosh cost.
+  step and shrinks on a bad one). The time goal bisects on the number of samples over SCP
+  min-peak probes, then polishes the motion at the shortest duration by SCP on the slosh cost.
 
 Every recipe is verified against the learned model (|η| ≤ eta_max over motion and settle window)
 and the motion limits before it is returned, and its meta holds the iterations and the peak η
