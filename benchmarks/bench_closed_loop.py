@@ -16,9 +16,11 @@ recipe's accelerations, not the simulated daemon; the planners never see it. Per
 Then (`--daemon yes|only`) the same cases through the simulated daemon, `labd run` on the twin:
 the learned models' plans as single trials, and the campaign option `learn = {…}` for the time
 goal and for slosh at 1.5 s (its first trial is the analytic plan), with the liquid still to
-0.1 mm at each start; and the demo campaign and an acquisition campaign of `--trials` random
-recipes with active settling off and on (settle wait per trial including the damping decision
-and move, trials per hour, |η| at each start).
+0.1 mm at each start. There the liquid follows the emulated servo's actual pose, so the bound the
+loop is held to is the servo-aware one: bisection on the twin's whole plant, the emulator's servo
+then the truth (`drivers.twin.plant`), printed beside the offline bound; and the demo campaign
+and an acquisition campaign of `--trials` random recipes with active settling off and on (settle
+wait per trial including the damping decision and move, trials per hour, |η| at each start).
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6] [--no-train]
         [--daemon yes|no|only] [--twin both|default|sloshier] [--no-settling]
@@ -30,18 +32,22 @@ import argparse
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from drivers.kawasaki.emulator.config import EmulatorConfig
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
+from drivers.twin.plant import plant_eta
 from plans.ilc import LearningLoop, LearnSpec
 from plans.models import EXAMPLE_TANK, MSDModel
+from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem, plan
 from plans.ocp.feasibility import min_peak, prediction_for
 from plans.ocp.prediction import hit_endpoints
 from plans.profiles.randomized import random_recipes
-from plans.recipe import Recipe
+from plans.recipe import Recipe, integrate
 from plans.settling.decide import decide
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -59,23 +65,53 @@ time the observer and planner really took on this machine is printed beside it."
 
 
 def measure(truth: LiquidTruth, acc: np.ndarray, settle_s: float = 1.0) -> np.ndarray:
+    """The offline plant: the truth fed the commanded acceleration, over motion and settle."""
     return truth.simulate(np.concatenate([acc, np.zeros(round(settle_s / DT))]), DT)
 
 
-def true_bound(truth: LiquidTruth) -> float:
-    """Shortest duration (s) whose model min-peak motion keeps the true peak ≤ 5 mm."""
-    problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX)
+def through_the_servo(truth: LiquidTruth, acc: np.ndarray, settle_s: float = 1.0) -> np.ndarray:
+    """The daemon's plant: the emulated servo follows the setpoints, the truth the servo."""
+    s, _ = integrate(acc, DT)
+    return plant_eta(truth, np.concatenate([s, np.full(round(settle_s / DT), s[-1])]),
+                     EmulatorConfig())
+
+
+def shortest_calm(plant: Callable[[np.ndarray], np.ndarray], model: MSDModel = MODEL) -> float:
+    """Shortest duration (s) whose min-peak motion on `model` keeps `plant`'s peak ≤ 5 mm, by
+    bisection on the duration (the plant is the twin's; the planners never see it)."""
+    problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX, model=model)
     prediction = prediction_for(problem)
 
     def peak(n: int) -> float:
         acc = hit_endpoints(min_peak(problem, n, prediction).acc, DT, 0.6)
-        return float(np.max(np.abs(measure(truth, acc))))
+        return float(np.max(np.abs(plant(acc))))
 
     low, high = 250, 600
     while high - low > 1:
         mid = (low + high) // 2
         low, high = (low, mid) if peak(mid) <= ETA_MAX else (mid, high)
     return high * DT
+
+
+def true_bound(truth: LiquidTruth) -> float:
+    """The offline cases' bound: the truth fed the commanded acceleration."""
+    return shortest_calm(lambda acc: measure(truth, acc))
+
+
+def servo_aware_bound(truth: LiquidTruth) -> float:
+    """The daemon cases' bound: the twin's whole plant, the emulated servo then the truth."""
+    return shortest_calm(lambda acc: through_the_servo(truth, acc))
+
+
+def tailored_bound(truth: LiquidTruth) -> float:
+    """The whole plant's bound over motions shaped for the twin: min-peak on the MSD model with
+    the truth's own frequency, damping and gain factors (its hardening and delay left out). The
+    bounds above use the analytic model's motions, which are not the shortest on this flask."""
+    c = truth.config
+    shaped = ScaledMSDModel(tank=MODEL.tank, fluid=MODEL.fluid,
+                            frequency_scale=c.frequency_scale, damping_scale=c.damping_scale,
+                            gain_scale=c.gain_scale)
+    return shortest_calm(lambda acc: through_the_servo(truth, acc), shaped)
 
 
 def peaks(truth: LiquidTruth, recipe: Recipe) -> tuple[float, float]:
@@ -119,8 +155,8 @@ def time_optimal(name: str, truth: LiquidTruth, models: dict) -> None:
     plain_s = time.perf_counter() - start
     bound = true_bound(truth)
     peak, _ = peaks(truth, analytic)
-    print(f"  time-optimal 0.6 m, η ≤ 5 mm; true-optimum bound (bisection on the truth) "
-          f"{bound:.3f} s")
+    print(f"  time-optimal 0.6 m, η ≤ 5 mm; offline bound (bisection on the truth fed the "
+          f"commanded acceleration) {bound:.3f} s")
     print(f"    analytic:       {analytic.duration:.3f} s, measured peak {peak * 1e3:.2f} mm, "
           f"planning {plain_s:.2f} s")
     for arch, model in models.items():
@@ -317,7 +353,7 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
     from plans.ocp.learned import plan_on_learned
 
     problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX)
-    bound = true_bound(truth)
+    offline, bound, tailored = true_bound(truth), servo_aware_bound(truth), tailored_bound(truth)
     from plans.ocp.errors import PlanningError
 
     learned: dict[str, Recipe | str] = {}
@@ -328,8 +364,10 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
             learned[arch] = f"no plan: {str(exc)[:160]}"
     with tempfile.TemporaryDirectory() as folder, \
             SimulatedDaemon(config, Path(folder)) as daemon:
-        print(f"  through the simulated daemon (settle: |η| < 0.1 mm for 0.5 s); bound "
-              f"{bound:.3f} s")
+        print(f"  through the simulated daemon (settle: |η| < 0.1 mm for 0.5 s); servo-aware "
+              f"bound (bisection on the twin's whole plant: emulated servo, then the truth) "
+              f"{bound:.3f} s; offline bound (the truth alone) {offline:.3f} s; tailored bound "
+              f"(the whole plant, motions shaped on the truth's own factors) {tailored:.3f} s")
         for arch, recipe in learned.items():
             if isinstance(recipe, str):
                 print(f"    on {arch:9s}:   {recipe}")
@@ -346,7 +384,8 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
                           for r in runs)
         final = runs[-1]
         print(f"    learning:       {len(runs)} trials [{trail}] -> {final['learn_action']}; "
-              f"final {final['duration_s'] / bound:.3f}x the bound; later trials max "
+              f"final {final['duration_s'] / bound:.3f}x the servo-aware bound "
+              f"({final['duration_s'] / tailored:.3f}x the tailored one); later trials max "
               f"{max((r['peak_eta_measured_m'] for r in runs[1:]), default=0) * 1e3:.2f} mm")
         daemon.run(_learn("learn-slosh", target="slosh", duration=1.5, eta_max=ETA_MAX,
                           trials=4))
