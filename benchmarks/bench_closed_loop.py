@@ -24,6 +24,7 @@ wait per trial including the damping decision and move, trials per hour, |η| at
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6] [--no-train]
         [--daemon yes|no|only] [--twin both|default|sloshier] [--no-settling]
+        [--only-settling]
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,11 +59,7 @@ ETA_MAX = 0.005
 TWINS = {"default": LiquidTruthConfig(),
          "sloshier": LiquidTruthConfig(gain_scale=1.2, frequency_scale=0.95)}
 THRESHOLD_M, HOLD_S = 0.0005, 0.5  # the campaign's default settle rule
-OBSERVE_S = 0.3
 CAMERA_NOISE_M = 1e-4
-PLANNING_BUDGET_S = 0.2
-"""s from the last observed frame to the damping move's start, counted in the wait; the wall
-time the observer and planner really took on this machine is printed beside it."""
 
 
 def measure(truth: LiquidTruth, acc: np.ndarray, settle_s: float = 1.0) -> np.ndarray:
@@ -199,70 +197,154 @@ def slosh(name: str, truth: LiquidTruth) -> None:
           f"{residual * 1e3:.2f} mm; learning, per trial peak/residual (mm)/J (s): {trail}")
 
 
-def quiet_after(eta: np.ndarray, start: int) -> float | None:
-    """Seconds from sample `start` until |η| has stayed below the threshold for HOLD_S."""
+# ---- active settling offline, on the daemon's timeline ----------------------------------------
+# Times below are those of the simulated daemon, measured against the emulator on this machine
+# (loaded): what happens between a trial's last setpoint and its settle hook, and what a damping
+# move costs besides its own length.
+
+ACTUATION_DELAY_S = 0.026
+"""The arm follows a setpoint this late (s): the daemon's default, one RTC sample + servo lag."""
+
+STREAM_END_S = 0.2
+"""s from a stream's last setpoint until `run()` returns (the RTC stop, the end pose)."""
+
+HOOK_GAP_S = 0.1
+"""s from the recording tail's end to the settle hook (scoring, closing the file, placing)."""
+
+STARTUP_S, STARTUP_SPREAD_S = 0.01, 0.007
+"""s from `run()` to a damping move's first setpoint with its IK already made, and the spread."""
+
+IK_INSIDE_S = 0.025
+"""What the IK added to the start-up when it ran inside `run()` (before this fix)."""
+
+
+def quiet_from(eta: np.ndarray, start: int) -> int:
+    """The first sample ≥ `start` by which |η| has stayed below the threshold for HOLD_S (the
+    camera's rule, which counts the frames before `start` too)."""
     hold = round(HOLD_S / DT)
-    loud = np.abs(eta[start:]) > THRESHOLD_M
-    last_loud = -1
-    for k in range(len(loud)):
-        if loud[k]:
-            last_loud = k
-        elif k - last_loud >= hold:
-            return (k + 1) * DT
-    return None
+    loud = np.flatnonzero(np.abs(eta) > THRESHOLD_M)
+    k = start
+    for last in loud[np.searchsorted(loud, start - hold):]:
+        if last + hold > k:
+            k = last + hold
+    return k
 
 
-def settle_trial(truth: LiquidTruth, acc: np.ndarray, active: bool,
-                 rng: np.random.Generator) -> tuple[float, float, str, float]:
-    """The settle wait (s) after one trial, |η| (m) when the next starts, how it settled, and
-    the planning wall time (s)."""
-    tail = round(30.0 / DT)
-    passive = truth.simulate(np.concatenate([acc, np.zeros(tail)]), DT)
-    wait = quiet_after(passive, len(acc))
-    at_start = abs(passive[len(acc) + round(wait / DT)])
-    if not active:
-        return wait, at_start, "waited", 0.0
-    n_obs = round(OBSERVE_S / DT)
-    seen_t = np.arange(0.0, OBSERVE_S, CAMERA_DT)
-    window = passive[len(acc): len(acc) + n_obs + 1]
-    frames = np.interp(seen_t, np.arange(len(window)) * DT, window)
+@dataclass
+class SettleRun:
+    """One way of settling over a campaign: `mode` "passive", "nominal" (the last session's
+    active settling: nominal model, IK inside the move's start) or "fitted" (this one)."""
+
+    mode: str
+    lead: object = None
+    flask: object = None
+    waits: list[float] = field(default_factory=list)
+    starts: list[float] = field(default_factory=list)
+    reasons: dict[str, int] = field(default_factory=dict)
+    parts: dict[str, list[float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from labd.scheduler.active_settle import FlaskTracker, LeadBudget
+
+        self.lead, self.flask = LeadBudget(), FlaskTracker()
+
+    def part(self, name: str, seconds: float) -> None:
+        self.parts.setdefault(name, []).append(seconds)
+
+
+def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
+                 rng: np.random.Generator) -> None:
+    """One trial on the daemon's timeline: the motion (its first setpoint at t = 0), the stream's
+    end, the recording tail, then the settle hook and, for the active modes, the damping decision
+    and move; the wait is counted from the hook, as the daemon's `phases_s` count it."""
+    from plans.settling.identify import fit_flask
+
+    acc = np.asarray(recipe.a)
+    lag = round(ACTUATION_DELAY_S / DT)
+    motion_end = acc.size * DT + STREAM_END_S  # the daemon's last_motion_end
+    hook = motion_end + recipe.settle_s + HOOK_GAP_S
+    drive = np.concatenate([np.zeros(lag), acc, np.zeros(round((hook + 40.0) / DT))])
+    eta = truth.simulate(drive, DT)
+    frame_t = np.arange(0.0, hook, CAMERA_DT)
+    frames = np.interp(frame_t, np.arange(eta.size) * DT, eta)
     frames += rng.normal(0.0, CAMERA_NOISE_M, frames.size)
+    at_hook = round(hook / DT)
+
+    def finish(wait_end: int, reason: str) -> None:
+        run.waits.append(wait_end * DT - hook)
+        run.starts.append(abs(eta[wait_end]))
+        run.reasons[reason] = run.reasons.get(reason, 0) + 1
+
+    passive_end = quiet_from(eta, at_hook)
+    if run.mode == "passive" or passive_end == at_hook:
+        finish(passive_end, "waited" if run.mode == "passive" else "already settled")
+        return
     started = time.perf_counter()
-    decision = decide(MODEL, frames, CAMERA_DT, threshold_m=THRESHOLD_M,
-                      lead_s=PLANNING_BUDGET_S, measurement_std_m=CAMERA_NOISE_M)
+    flask = run.flask
+    if run.mode == "fitted":
+        fit = fit_flask(MODEL, acc, DT, frame_t, frames, acc.size * DT)
+        if fit is not None:
+            flask.fits.add(fit)
+    observed = frame_t >= motion_end
+    startup = flask.startup_s if run.mode == "fitted" else 0.0
+    delay = flask.delay_s(ACTUATION_DELAY_S) if run.mode == "fitted" else ACTUATION_DELAY_S
+    model = flask.model(MODEL) if run.mode == "fitted" else MODEL
+    lead = run.lead.lead_s
+    decision = decide(model, frames[observed], CAMERA_DT, threshold_m=THRESHOLD_M,
+                      lead_s=lead + startup + delay, measurement_std_m=CAMERA_NOISE_M)
     planning = time.perf_counter() - started
+    run.lead.add(planning)
     if decision.move is None:
-        return wait, at_start, decision.reason, planning
-    lead = n_obs + round(PLANNING_BUDGET_S / DT)
-    damp = np.asarray(decision.move.recipe.a)
-    active_eta = truth.simulate(np.concatenate([acc, np.zeros(lead), damp, np.zeros(tail)]), DT)
-    quiet = quiet_after(active_eta, len(acc) + lead + len(damp))
-    total = (lead + len(damp)) * DT + quiet
-    return total, abs(active_eta[len(acc) + round(total / DT)]), "damped", planning
+        finish(passive_end, decision.reason.split("(")[0].strip())
+        return
+    if planning > lead:
+        finish(passive_end, "planning overran")
+        return
+    actual = STARTUP_S + abs(rng.normal(0.0, STARTUP_SPREAD_S))
+    if run.mode == "nominal":
+        actual += IK_INSIDE_S
+    else:
+        flask.startups.append(actual)
+    first = frame_t[observed][-1] + lead + actual  # the move's first setpoint (s)
+    move = np.asarray(decision.move.recipe.a)
+    k0 = round(first / DT) + lag
+    damped = drive.copy()
+    damped[k0: k0 + move.size] += move
+    eta = truth.simulate(damped, DT)
+    returned = k0 - lag + move.size + round(STREAM_END_S / DT)
+    end = quiet_from(eta, returned)
+    run.part("lead", lead)
+    run.part("start-up", actual)
+    run.part("move", move.size * DT)
+    run.part("after the move", (end - returned) * DT + STREAM_END_S)
+    run.part("|η| after the move (mm)", float(np.max(np.abs(eta[k0 + move.size:
+                                                                 k0 + move.size + 50]))) * 1e3)
+    finish(end, "damped")
 
 
 def settling(name: str, truth: LiquidTruth, trials: int) -> None:
-    recipes = random_recipes(11, trials)
-    for active in (False, True):
-        rng = np.random.default_rng(0)
-        waits, starts, modes, planning = [], [], [], []
-        motion = 0.0
-        for recipe in recipes:
-            wait, eta0, mode, spent = settle_trial(truth, np.asarray(recipe.a), active, rng)
-            planning.append(spent)
-            waits.append(wait)
-            starts.append(eta0)
-            modes.append(mode)
-            motion += recipe.duration + recipe.settle_s
-        per_hour = 3600 * len(recipes) / (motion + sum(waits))
-        damped = sum(m == "damped" for m in modes)
-        print(f"  settling {'active ' if active else 'passive'} ({len(recipes)} random trials): "
-              f"wait mean {np.mean(waits):.2f} s, max {np.max(waits):.2f} s; "
-              f"{per_hour:.0f} trials/h; |η| at the next start mean "
-              f"{np.mean(starts) * 1e3:.3f} mm, max {np.max(starts) * 1e3:.3f} mm"
-              + (f"; damped {damped}, fell back {len(modes) - damped}; observe+plan wall "
-                 f"time mean {np.mean(planning):.2f} s (budgeted {PLANNING_BUDGET_S} s)"
-                 if active else ""))
+    """The demo campaign's recipes and an acquisition campaign of `trials` random ones, each
+    settled passively, by the last session's active settling, and by this one's."""
+    from plans.campaign import load_campaign
+
+    demo = load_campaign(Path(__file__).resolve().parents[1] / "recipes" / "campaigns" /
+                         "demo.toml").recipes
+    for campaign, recipes in (("demo", demo), ("acquisition", random_recipes(11, trials))):
+        for mode in ("passive", "nominal", "fitted"):
+            rng = np.random.default_rng(0)
+            run = SettleRun(mode)
+            for recipe in recipes:
+                settle_trial(truth, recipe, run, rng)
+            busy = sum(r.duration + STREAM_END_S + r.settle_s + HOOK_GAP_S for r in recipes)
+            per_hour = 3600 * len(recipes) / (busy + sum(run.waits))
+            parts = "; ".join(f"{k} {np.mean(v):.2f}" for k, v in run.parts.items())
+            print(f"  settling {mode:8s} {campaign} ({len(recipes)}): wait mean "
+                  f"{np.mean(run.waits):.2f} s, max {np.max(run.waits):.2f} s; {per_hour:.0f} "
+                  f"trials/h; |η| at the next start mean {np.mean(run.starts) * 1e3:.3f} mm, "
+                  f"max {np.max(run.starts) * 1e3:.3f} mm; {run.reasons}"
+                  + (f"\n      damped trials, mean s: {parts}" if parts else "")
+                  + (f"\n      fitted flask: {run.flask.detail()['fit']}"
+                     if mode == "fitted" else ""))
 
 
 # ---- the same cases through the simulated daemon ---------------------------------------------
@@ -456,6 +538,8 @@ def main() -> int:
     parser.add_argument("--twin", choices=["both", *TWINS], default="both")
     parser.add_argument("--no-settling", action="store_true",
                         help="skip the settling campaigns through the daemon")
+    parser.add_argument("--only-settling", action="store_true",
+                        help="active settling alone (offline; with --daemon, then the daemon's)")
     args = parser.parse_args()
     print("bench_closed_loop: the plant is the twin's truth offline, then the simulated daemon "
           "(--daemon); the machine is shared and loaded, so times are indicative")
@@ -464,6 +548,12 @@ def main() -> int:
             continue
         truth = LiquidTruth(MODEL, config)
         print(f"twin {name}: {config.model_dump(include={'gain_scale', 'frequency_scale'})}")
+        if args.only_settling:
+            if args.daemon != "only":
+                settling(name, truth, args.trials)
+            if args.daemon != "no":
+                settling_through_the_daemon(config, args.trials)
+            continue
         with tempfile.TemporaryDirectory() as folder:
             models = ({} if args.no_train
                       else train_models(config, Path(folder), args.epochs, args.count))

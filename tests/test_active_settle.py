@@ -6,18 +6,29 @@ from __future__ import annotations
 
 import time
 from functools import cache
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
 
+from drivers.kawasaki.planning import StreamPlan
+from drivers.kawasaki.pose import Pose
 from labd.scheduler import active_settle
-from labd.scheduler.active_settle import LeadBudget, enabled, frames_on_grid, settle_actively
+from labd.scheduler.active_settle import (
+    STARTUP_GUESS_S,
+    FlaskTracker,
+    LeadBudget,
+    MotionRecord,
+    enabled,
+    frames_on_grid,
+    settle_actively,
+)
 from labd.scheduler.settle import SettleMonitor
 from plans.campaign import SettleRule
 from plans.models import EXAMPLE_TANK, MSDModel
+from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem, plan
-from plans.recipe import Limits
+from plans.recipe import Limits, Recipe
 from plans.settling.decide import decide
 from tests.test_run_engine import HOME, FakeRobot
 
@@ -85,8 +96,9 @@ async def test_a_trusted_estimate_runs_a_damping_move_back_to_the_pose() -> None
 
 async def test_the_move_is_planned_for_where_the_arm_starts_after_its_delay(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """The arm follows its setpoints 54 ms late: the move sent when the planning budget ends
-    is planned for the liquid's state 54 ms after that (it ran that late, unplanned for)."""
+    """Before any flask fit, the arm is taken to follow its setpoints 54 ms late, and to send
+    the first one STARTUP_GUESS_S after `run()`: the move sent when the planning budget ends is
+    planned for the liquid's state that much later."""
     leads: list[float] = []
 
     def spy(*args: Any, lead_s: float, **kwargs: Any) -> Any:
@@ -95,8 +107,81 @@ async def test_the_move_is_planned_for_where_the_arm_starts_after_its_delay(
 
     monkeypatch.setattr(active_settle, "decide", spy)
     outcome, _ = await _settle_after_a_fast_move(actuation_delay_s=0.054)
-    assert leads == [pytest.approx(LEAD_S + 0.054)]
+    assert leads == [pytest.approx(LEAD_S + STARTUP_GUESS_S + 0.054)]
     assert outcome.damped, outcome.reason
+
+
+class PlanningRobot(FakeRobot):
+    """A fake arm that records the joint-target plans made and the plan each run is given."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.planned: list[str] = []
+        self.ran_with: list[object] = []
+
+    async def plan(self, recipe: Recipe, start_pose: Pose) -> StreamPlan:
+        self.planned.append(recipe.name)
+        return cast(StreamPlan, f"plan of {recipe.name}")
+
+    def run(self, recipe: Recipe, start_pose: Pose, plan: StreamPlan | None = None) -> Any:
+        self.ran_with.append(plan)
+        return super().run(recipe, start_pose, plan)
+
+
+async def test_the_moves_joint_targets_are_made_within_the_lead_and_its_start_is_timed() -> None:
+    """The IK (one controller call per sample) runs before the planned start, not after it,
+    and how long the arm then took to send the first setpoint is kept for the next move."""
+    monitor, robot, flask = SettleMonitor(), PlanningRobot(), FlaskTracker()
+    end = time.monotonic_ns() - int(0.3e9)
+    _sloshing_frames(monitor, end, 0.3)
+    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                    robot=robot, pose=HOME, last_motion_end_ns=end,
+                                    lead=LeadBudget(ceiling_s=LEAD_S), flask=flask)
+    assert outcome.damped, outcome.reason
+    assert robot.planned == ["damping"] and robot.ran_with == ["plan of damping"]
+    assert len(flask.startups) == 1 and outcome.startup_error_s is not None
+    assert outcome.startup_error_s == pytest.approx(flask.startups[0] - STARTUP_GUESS_S)
+
+
+async def test_the_trials_own_record_fits_the_flask_the_move_is_planned_on(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A flask that rings 5 % slower and 20 % higher than the model and answers 56 ms after a
+    setpoint is sent: the first trial's record (its motion and tail) is fitted before the first
+    decision, and the move is planned on that flask and for that delay."""
+    truth = ScaledMSDModel(tank=EXAMPLE_TANK, frequency_scale=0.95, damping_scale=0.55,
+                           gain_scale=1.2)
+    recipe = plan(OCPProblem(goal="time", distance=0.6, eta_max=0.005, settle=0.0))
+    acc = np.asarray(recipe.a)
+    lag, tail = round(0.056 / recipe.dt), 1.2
+    eta = truth.simulate(np.concatenate([np.zeros(lag), acc, np.zeros(round(tail / recipe.dt))]),
+                         recipe.dt)
+    first_send = time.monotonic_ns() - int((acc.size * recipe.dt + tail) * 1e9)
+    frame_t = np.arange(0.0, (eta.size - 1) * recipe.dt, CAMERA_DT)
+    frames = np.interp(frame_t, np.arange(eta.size) * recipe.dt, eta)
+    frames += np.random.default_rng(8).normal(0.0, 1e-4, frames.size)
+    monitor = SettleMonitor()
+    for t, value in zip(frame_t, frames, strict=True):
+        monitor.add(first_send + int(t * 1e9), float(value))
+    end = first_send + int(acc.size * recipe.dt * 1e9)
+    seen: list[tuple[Any, float]] = []
+
+    def spy(model: Any, *args: Any, lead_s: float, **kwargs: Any) -> Any:
+        seen.append((model, lead_s))
+        return decide(model, *args, lead_s=lead_s, **kwargs)
+
+    monkeypatch.setattr(active_settle, "decide", spy)
+    flask = FlaskTracker()
+    outcome = await settle_actively(
+        RULE, monitor=monitor, model=MODEL, limits=Limits(), robot=FakeRobot(), pose=HOME,
+        last_motion_end_ns=end, lead=LeadBudget(ceiling_s=LEAD_S), flask=flask,
+        motion=MotionRecord(acc, recipe.dt, first_send, end), actuation_delay_s=0.026)
+    fit = flask.fits.current
+    assert fit is not None and outcome.flask["fit"] is not None
+    assert fit.frequency_scale == pytest.approx(0.95, rel=0.01)
+    assert fit.delay_s == pytest.approx(0.056, abs=0.004)
+    (model, lead_s), = seen
+    assert model.omega[0] == pytest.approx(truth.omega[0], rel=0.01)
+    assert lead_s == pytest.approx(LEAD_S + STARTUP_GUESS_S + fit.delay_s)
 
 
 async def test_when_the_camera_goes_silent_the_scheduler_falls_back_to_waiting() -> None:

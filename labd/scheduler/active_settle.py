@@ -1,12 +1,23 @@
 """Active settling between trials: damp the liquid with a short move instead of waiting.
 
-After a trial the camera keeps measuring η. A moment after the motion ended (`OBSERVE_S`), the
-frames since then go to `plans.settling.decide`: a Kalman filter estimates the modal state, and
-if the estimate is trusted and a damping move that returns to the same pose beats the free decay,
-the move is streamed at the instant it was planned for. The camera wait that follows
-(`wait_until_settled`) confirms the settle; whenever anything is doubtful (too few frames, the
-camera silent, a poor estimate, planning that overran the lead) nothing moves and the wait alone
-does the job, as before.
+After a trial the camera keeps measuring η. A moment after the motion ended (`OBSERVE_S`; a
+trial's recording tail usually covers it), the frames since then go to `plans.settling.decide`:
+a Kalman filter estimates the modal state, and if the estimate is trusted and a damping move that
+returns to the same pose beats the free decay, the move is streamed at the instant it was planned
+for. The camera wait that follows (`wait_until_settled`) confirms the settle; whenever anything
+is doubtful (too few frames, the camera silent, a poor estimate, planning that overran the lead)
+nothing moves and the wait alone does the job, as before.
+
+A damping move works only if it meets the wave in phase, so the timing is measured, not assumed
+(`FlaskTracker`):
+
+- the flask's first mode (frequency, damping, gain, and the delay from a setpoint's send to the
+  liquid's answer) is fitted from each trial's own record (`plans.settling.identify`), and the
+  median of the last few fits is the model the observer and the move are planned on;
+- the move's joint targets are computed inside the planning lead, not after it: the IK costs one
+  controller call per sample, which used to start the move 30–40 ms late, unplanned for;
+- what is left between `run()` and the first setpoint (RTC start, the switch) is timed on every
+  move, and the next move is planned for its median.
 """
 
 from __future__ import annotations
@@ -15,6 +26,7 @@ import asyncio
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from statistics import median
 from typing import Any
 
 import numpy as np
@@ -28,6 +40,7 @@ from plans.campaign import SettleRule
 from plans.models import MSDModel
 from plans.recipe import Limits
 from plans.settling.decide import decide
+from plans.settling.identify import FitHistory, FlaskFit, fit_flask
 
 log = structlog.get_logger("labd.settle")
 
@@ -47,6 +60,10 @@ MIN_LEAD_S = 0.15
 
 LEAD_MARGIN = 2.0
 """The lead is this many times the slowest recent planning time."""
+
+STARTUP_GUESS_S = 0.03
+"""s from `run()` to the first setpoint before any damping move has been timed (the RTC start
+and switch over the controller's channels, with the joint targets already computed)."""
 
 
 @dataclass
@@ -71,6 +88,73 @@ class LeadBudget:
 
 
 @dataclass(frozen=True)
+class MotionRecord:
+    """A trial's motion as streamed: its accelerations `acc` (m/s² along the flask axis, every
+    `dt` s, as placed: mirrored if the trial was), when its first setpoint was sent and when the
+    stream ended (host monotonic ns)."""
+
+    acc: np.ndarray
+    dt: float
+    first_send_ns: int
+    end_ns: int
+
+
+@dataclass
+class FlaskTracker:
+    """What active settling measures across trials: the flask's fitted first mode, and how long
+    the arm takes from `run()` to its first setpoint. One per station (the daemon's context)."""
+
+    fits: FitHistory = field(default_factory=FitHistory)
+    startups: deque[float] = field(default_factory=lambda: deque(maxlen=5))
+    _pending: asyncio.Task[FlaskFit | None] | None = None
+
+    @property
+    def startup_s(self) -> float:
+        return median(self.startups) if self.startups else STARTUP_GUESS_S
+
+    def model(self, nominal: MSDModel) -> MSDModel:
+        """The model to observe and plan on: the fitted one, else `nominal`."""
+        fit = self.fits.current
+        return nominal if fit is None else fit.model(nominal)
+
+    def delay_s(self, actuation_delay_s: float) -> float:
+        """s from a setpoint's send to the liquid's answer: fitted, else the arm's own delay."""
+        fit = self.fits.current
+        return actuation_delay_s if fit is None else fit.delay_s
+
+    def start_fit(self, nominal: MSDModel, motion: MotionRecord, monitor: SettleMonitor) -> None:
+        """Fit the flask from `motion` and the frames since, in a worker thread; the result
+        joins the history when `collect` finds it done. One fit at a time: a trial whose
+        predecessor's fit still runs is not fitted."""
+        if self._pending is not None and not self._pending.done():
+            return
+        times, eta = monitor.since(motion.first_send_ns)
+        t = (np.asarray(times, dtype=np.float64) - motion.first_send_ns) / 1e9
+        self._pending = asyncio.create_task(asyncio.to_thread(
+            fit_flask, nominal, motion.acc, motion.dt, t, np.asarray(eta),
+            motion.acc.size * motion.dt))
+
+    async def collect(self, *, wait: bool) -> None:
+        """Add a finished fit to the history; with `wait`, wait for a running one first."""
+        task = self._pending
+        if task is None or not (wait or task.done()):
+            return
+        self._pending = None
+        try:
+            fit = await task
+        except (ValueError, np.linalg.LinAlgError) as exc:  # a degenerate record: no fit
+            log.warning("settle.fit_failed", error=str(exc))
+            return
+        if fit is not None:
+            self.fits.add(fit)
+
+    def detail(self) -> dict[str, Any]:
+        fit = self.fits.current
+        return {"startup_s": self.startup_s,
+                "fit": None if fit is None else {k: round(v, 4) for k, v in vars(fit).items()}}
+
+
+@dataclass(frozen=True)
 class ActiveSettleOutcome:
     """Whether a damping move ran, why (not), and its duration (s)."""
 
@@ -78,10 +162,14 @@ class ActiveSettleOutcome:
     reason: str
     move_s: float = 0.0
     planning_s: float = 0.0
+    flask: dict[str, Any] = field(default_factory=dict)
+    startup_error_s: float | None = None
+    """How much later (s) than planned for the move's first setpoint went out."""
 
     def detail(self) -> dict[str, Any]:
         return {"damped": self.damped, "reason": self.reason, "move_s": self.move_s,
-                "planning_s": self.planning_s}
+                "planning_s": self.planning_s, "flask": self.flask,
+                "startup_error_s": self.startup_error_s}
 
 
 def enabled(rule: SettleRule, *, simulated: bool, has_camera: bool) -> bool:
@@ -109,43 +197,68 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
                           limits: Limits, robot: StationRobot, pose: Pose,
                           last_motion_end_ns: int, camera_dt: float = 1 / 180,
                           lead: LeadBudget | None = None,
+                          flask: FlaskTracker | None = None,
+                          motion: MotionRecord | None = None,
                           actuation_delay_s: float = 0.0) -> ActiveSettleOutcome:
-    """Observe, decide, and run a damping move back to `pose` if it is worth it; `lead` keeps
-    the planning times across trials (a fresh one budgets `LEAD_S`). The arm follows its
-    setpoints `actuation_delay_s` (s) late (`labd.scheduler.actuation`): the move is planned
-    for the state that much after the planning budget, and sent when the budget ends."""
+    """Observe, decide, and run a damping move back to `pose` if it is worth it.
+
+    `lead` keeps the planning times across trials (a fresh one budgets `LEAD_S`), `flask` the
+    fitted flask and the arm's start-up times; `motion` is the trial that just ended, fitted if
+    nothing moved since. Until a fit exists, the liquid is taken to answer `actuation_delay_s`
+    (s) after a setpoint is sent, on the nominal `model`."""
     lead = lead if lead is not None else LeadBudget()
-    arm_starts_s = lead.lead_s + actuation_delay_s  # after the last frame
+    flask = flask if flask is not None else FlaskTracker()
     observe_end = last_motion_end_ns + int(OBSERVE_S * 1e9)
     await asyncio.sleep(max(0.0, (observe_end - time.monotonic_ns()) / 1e9))
+    await flask.collect(wait=False)
+    if motion is not None and motion.end_ns == last_motion_end_ns:
+        flask.start_fit(model, motion, monitor)
     times, eta = monitor.since(last_motion_end_ns)
     now = time.monotonic_ns()
     if times and now - times[-1] < FRESH_NS and \
             monitor.settled_for(rule.threshold_m, now)[0] >= rule.hold_s:
         # Still by the camera's own rule, and the camera is live (a trial's recording tail often
         # sees to that): the wait that follows returns at once, and observing and planning
-        # would only cost time.
-        return ActiveSettleOutcome(False, "wait: already settled")
+        # would only cost time. The fit goes on in the background.
+        return ActiveSettleOutcome(False, "wait: already settled", flask=flask.detail())
+    if not flask.fits.fits:
+        await flask.collect(wait=True)  # the first trial: its own fit beats the nominal model
+        times, eta = monitor.since(last_motion_end_ns)
+    started = time.perf_counter()
     frames = frames_on_grid(times, eta, last_motion_end_ns, camera_dt)
     last_frame_ns = times[-1] if times else time.monotonic_ns()
-    # The estimate is for the last frame; the model propagates it to where the arm will start.
+    # The estimate is for the last frame; the model propagates it to when the liquid feels the
+    # move's first sample: the planning lead, the arm's start-up, then the fitted delay.
     send_at = last_frame_ns + int(lead.lead_s * 1e9)
-    started = time.perf_counter()
-    decision = await asyncio.to_thread(decide, model, frames, camera_dt,
-                                       threshold_m=rule.threshold_m, lead_s=arm_starts_s,
+    startup = flask.startup_s
+    answers_s = lead.lead_s + startup + flask.delay_s(actuation_delay_s)
+    decision = await asyncio.to_thread(decide, flask.model(model), frames, camera_dt,
+                                       threshold_m=rule.threshold_m, lead_s=answers_s,
                                        limits=limits)
+    plan = None
+    if decision.move is not None:
+        plan = await robot.plan(decision.move.recipe, pose)
     planning = time.perf_counter() - started
     lead.add(planning)
     if decision.move is None:
-        return ActiveSettleOutcome(False, decision.reason, planning_s=planning)
+        return ActiveSettleOutcome(False, decision.reason, planning_s=planning,
+                                   flask=flask.detail())
     late = time.monotonic_ns() - send_at
     if late > 0:
         return ActiveSettleOutcome(False, f"wait: planning overran the {lead.lead_s:g} s lead "
-                                          f"by {late / 1e9:.2f} s", planning_s=planning)
+                                          f"by {late / 1e9:.2f} s", planning_s=planning,
+                                   flask=flask.detail())
     await asyncio.sleep((send_at - time.monotonic_ns()) / 1e9)
     move = decision.move
     log.info("settle.damping", duration_s=move.duration_s, free_decay_s=move.free_decay_s)
-    result = await robot.run(move.recipe, pose).wait()
+    called = time.monotonic_ns()
+    result = await robot.run(move.recipe, pose, plan).wait()
     if not result.completed:
         raise KawasakiError(f"damping move stopped: {result.reason}")
-    return ActiveSettleOutcome(True, decision.reason, move.duration_s, planning)
+    error = None
+    if result.send_times_ns.size:
+        took = (int(result.send_times_ns[0]) - called) / 1e9
+        flask.startups.append(took)
+        error = took - startup
+    return ActiveSettleOutcome(True, decision.reason, move.duration_s, planning,
+                               flask=flask.detail(), startup_error_s=error)

@@ -119,6 +119,8 @@ class TrialContext:
     simulated: bool = False  # the twin stands in for the station: active settling is on by default
     actuation_delay_s: float = 0.0  # stamps the prediction when a trial cannot measure its own
     settle_lead: active_settle.LeadBudget = field(default_factory=active_settle.LeadBudget)
+    flask: active_settle.FlaskTracker = field(default_factory=active_settle.FlaskTracker)
+    last_trial_motion: active_settle.MotionRecord | None = None  # what active settling fits
 
 
 @dataclass
@@ -236,7 +238,9 @@ class TrialRunner:
         outcome = await active_settle.settle_actively(
             rule, monitor=ctx.settle_monitor, model=ctx.model, limits=ctx.limits,
             robot=ctx.robot, pose=pose, last_motion_end_ns=ctx.last_motion_end_ns,
-            lead=ctx.settle_lead, actuation_delay_s=ctx.actuation_delay_s)
+            lead=ctx.settle_lead, flask=ctx.flask, motion=ctx.last_trial_motion,
+            actuation_delay_s=ctx.actuation_delay_s)
+        ctx.last_trial_motion = None
         if outcome.damped:
             ctx.last_motion_end_ns = time.monotonic_ns()
         details["active_settling"] = outcome.detail()
@@ -318,6 +322,10 @@ class TrialRunner:
         laps.lap("motion")
         motion_end = time.monotonic_ns()
         ctx.last_motion_end_ns = motion_end
+        ctx.last_trial_motion = None
+        if result is not None and result.completed and result.send_times_ns.size:
+            ctx.last_trial_motion = active_settle.MotionRecord(
+                np.asarray(recipe.a), recipe.dt, int(result.send_times_ns[0]), motion_end)
         aborted = self._abort is not None
         if fault is None and not aborted:
             recording.event(motion_end, "motion_done", samples=recipe.n_samples)

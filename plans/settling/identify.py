@@ -1,0 +1,185 @@
+"""The flask that is there: its first mode's frequency, damping, gain and delay, fitted from a
+trial's own record (active settling, issue 17).
+
+A damping move cancels the sloshing only if it arrives in phase: on a 3 Hz mode, 30 ms of
+unmodelled delay (the twin's liquid lag, or the arm's) turns a move that would cancel the wave
+into one that leaves half of it. The nominal model knows neither that delay nor the true
+frequency and damping, but every trial measures them: its commanded accelerations are known, the
+camera saw the liquid answer, and the recording's tail after the motion is a free decay.
+
+- The tail gives the first mode's frequency and damping: η(t) ≈ e^{−σt}(A cos ω_d t + B sin ω_d t)
+  + c, fitted by variable projection (A, B, c linear; ω_d, σ by least squares).
+- With those, the whole record gives the gain and the delay: the scaled model's response to the
+  commanded acceleration, shifted by τ and scaled by g, plus a free decay of whatever was moving
+  at the start, by linear least squares for each τ of a grid, refined by a parabola.
+
+The delay is counted from the moment the first setpoint was sent, so it holds everything between
+a setpoint leaving the host and the liquid answering (the RTC buffer, the servo lag, the liquid's
+own lag). `FitHistory` keeps the last few good fits of a campaign, and its median is the model the
+observer and the damping move use: one noisy trial does not move it much.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+
+from plans.models import MSDModel
+from plans.models.scaled import ScaledMSDModel
+
+FloatArray = NDArray[np.float64]
+
+TAIL_SKIP_S = 0.1
+"""s after the motion's end (plus the delay searched) before the tail counts as a free decay."""
+
+MIN_TAIL_AMPLITUDE_M = 5e-4
+"""A tail whose half peak-to-peak is below this (m) says too little about the mode to fit."""
+
+MIN_TAIL_S = 0.5
+"""The shortest tail (s, about 1.5 periods of the first mode) a frequency is fitted from."""
+
+MAX_DELAY_S = 0.16
+"""The longest delay (s) searched: half a period of the first mode, beyond which a delay and a
+sign cannot be told apart."""
+
+DELAY_STEP_S = 0.002
+
+MIN_R2 = 0.8
+"""A fit that explains less of the record's variance than this is not used."""
+
+SCALE_BOUNDS = (0.7, 1.3)
+"""The frequency scalings searched, around the model's first mode."""
+
+
+@dataclass(frozen=True)
+class FlaskFit:
+    """The first mode as measured: ω₁ × `frequency_scale`, ζ₁ × `damping_scale`, η gain ×
+    `gain_scale`, answering `delay_s` (s) after a setpoint is sent; `r2` is the share of the
+    record's variance the fit explains."""
+
+    frequency_scale: float
+    damping_scale: float
+    gain_scale: float
+    delay_s: float
+    r2: float
+
+    def model(self, nominal: MSDModel) -> ScaledMSDModel:
+        """`nominal` with these scalings (on every mode: only the first matters here)."""
+        base = nominal.model_dump(exclude={"frequency_scale", "damping_scale", "gain_scale"})
+        return ScaledMSDModel(**base, frequency_scale=self.frequency_scale,
+                              damping_scale=self.damping_scale, gain_scale=self.gain_scale)
+
+
+def fit_free_decay(times_s: ArrayLike, eta_m: ArrayLike, omega_guess: float,
+                   sigma_guess: float) -> tuple[float, float, float] | None:
+    """(ω (rad/s), ζ, half peak-to-peak (m)) of the damped oscillation in the frames, or None
+    if there is too little of it. `times_s` and `eta_m` are the tail's finite frames."""
+    t = np.asarray(times_s, dtype=np.float64)
+    y = np.asarray(eta_m, dtype=np.float64)
+    if t.size < 20 or t[-1] - t[0] < MIN_TAIL_S:
+        return None
+    amplitude = 0.5 * float(np.ptp(y))
+    if amplitude < MIN_TAIL_AMPLITUDE_M:
+        return None
+    t = t - t[0]
+
+    def basis(params: FloatArray) -> FloatArray:
+        omega_d, sigma = params
+        decay = np.exp(-sigma * t)
+        return np.column_stack([decay * np.cos(omega_d * t), decay * np.sin(omega_d * t),
+                                np.ones_like(t)])
+
+    def residual(params: FloatArray) -> FloatArray:
+        columns = basis(params)
+        coef, *_ = np.linalg.lstsq(columns, y, rcond=None)
+        return columns @ coef - y
+
+    low, high = SCALE_BOUNDS
+    start = np.array([omega_guess, sigma_guess])
+    # A coarse scan first: least squares from the nominal frequency alone can lock onto a
+    # neighbouring local minimum when the true frequency is several % away.
+    grid = np.linspace(low * omega_guess, high * omega_guess, 41)
+    costs = [float(np.sum(residual(np.array([w, sigma_guess])) ** 2)) for w in grid]
+    start[0] = grid[int(np.argmin(costs))]
+    fit = least_squares(residual, start, bounds=([low * omega_guess, 0.0],
+                                                 [high * omega_guess, 20.0 * sigma_guess]))
+    if not fit.success:
+        return None
+    omega_d, sigma = fit.x
+    omega = float(np.hypot(omega_d, sigma))
+    return omega, float(sigma / omega), amplitude
+
+
+def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLike,
+              frame_eta_m: ArrayLike, motion_end_s: float) -> FlaskFit | None:
+    """Fit the first mode from one trial: its commanded accelerations `acc` (m/s², every `dt`
+    s, the first sent at t = 0) and the camera's trusted frames (times in s from that send, η
+    in m) through the motion and its tail (after `motion_end_s`). None when the record is too
+    quiet or too short to say, or the fit explains too little of it."""
+    a = np.asarray(acc, dtype=np.float64)
+    t = np.asarray(frame_times_s, dtype=np.float64)
+    y = np.asarray(frame_eta_m, dtype=np.float64)
+    keep = np.isfinite(y) & (t >= 0.0)
+    t, y = t[keep], y[keep]
+    tail = t > motion_end_s + MAX_DELAY_S + TAIL_SKIP_S
+    omega1, zeta1 = float(model.omega[0]), float(model.zeta[0])
+    decay = fit_free_decay(t[tail], y[tail], omega1, zeta1 * omega1)
+    if decay is None:
+        return None
+    omega, zeta, _ = decay
+    shape = FlaskFit(omega / omega1, zeta / zeta1, 1.0, 0.0, 0.0).model(model)
+    # The scaled model's response to the commanded motion, on the command grid, far enough to
+    # cover every frame once shifted.
+    n = max(a.size, int(np.ceil(t[-1] / dt)) + 2)
+    grid = np.arange(n) * dt
+    forced = shape.simulate(np.pad(a, (0, n - a.size)), dt)
+    sigma, omega_d = zeta * omega, omega * np.sqrt(max(1.0 - zeta**2, 0.0))
+    free = np.column_stack([np.exp(-sigma * t) * np.cos(omega_d * t),
+                            np.exp(-sigma * t) * np.sin(omega_d * t), np.ones_like(t)])
+    delays = np.arange(0.0, MAX_DELAY_S + DELAY_STEP_S / 2, DELAY_STEP_S)
+    costs, gains = [], []
+    for tau in delays:
+        columns = np.column_stack([np.interp(t - tau, grid, forced, left=0.0), free])
+        coef, *_ = np.linalg.lstsq(columns, y, rcond=None)
+        r = columns @ coef - y
+        costs.append(float(r @ r))
+        gains.append(float(coef[0]))
+    best = int(np.argmin(costs))
+    tau = float(delays[best])
+    if 0 < best < len(delays) - 1:  # the parabola through the best three
+        c0, c1, c2 = costs[best - 1: best + 2]
+        curvature = c0 - 2 * c1 + c2
+        if curvature > 0:
+            tau += 0.5 * DELAY_STEP_S * (c0 - c2) / curvature
+    gain = gains[best]
+    total = float(np.sum((y - y.mean()) ** 2))
+    r2 = 1.0 - costs[best] / total if total > 0 else 0.0
+    if gain <= 0 or r2 < MIN_R2:
+        return None
+    return FlaskFit(omega / omega1, zeta / zeta1, gain, tau, r2)
+
+
+@dataclass
+class FitHistory:
+    """The last `keep` good fits of a campaign; `current` is their median, parameter by
+    parameter (None before the first)."""
+
+    keep: int = 5
+    fits: deque[FlaskFit] = field(default_factory=deque)
+
+    def add(self, fit: FlaskFit) -> None:
+        self.fits.append(fit)
+        while len(self.fits) > self.keep:
+            self.fits.popleft()
+
+    @property
+    def current(self) -> FlaskFit | None:
+        if not self.fits:
+            return None
+        columns = np.array([[f.frequency_scale, f.damping_scale, f.gain_scale, f.delay_s, f.r2]
+                            for f in self.fits])
+        return FlaskFit(*(float(v) for v in np.median(columns, axis=0)))
