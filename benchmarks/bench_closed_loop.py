@@ -255,8 +255,17 @@ class SettleRun:
 def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
                  rng: np.random.Generator) -> None:
     """One trial on the daemon's timeline: the motion (its first setpoint at t = 0), the stream's
-    end, the recording tail, then the settle hook and, for the active modes, the damping decision
-    and move; the wait is counted from the hook, as the daemon's `phases_s` count it."""
+    end, the recording tail, then the settle hook and, for the active modes, its rounds of
+    decisions and moves as `labd.scheduler.active_settle` takes them; the wait is counted from
+    the hook, as the daemon's `phases_s` count it."""
+    from labd.scheduler.active_settle import (
+        MAX_MOVES,
+        OBSERVE_S,
+        OBSERVE_WINDOW_S,
+        RESIDUAL_SHARE,
+        RETRY_BUDGET_S,
+        RETRY_S,
+    )
     from plans.settling.identify import fit_flask
 
     acc = np.asarray(recipe.a)
@@ -265,10 +274,12 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
     hook = motion_end + recipe.settle_s + HOOK_GAP_S
     drive = np.concatenate([np.zeros(lag), acc, np.zeros(round((hook + 40.0) / DT))])
     eta = truth.simulate(drive, DT)
-    frame_t = np.arange(0.0, hook, CAMERA_DT)
-    frames = np.interp(frame_t, np.arange(eta.size) * DT, eta)
-    frames += rng.normal(0.0, CAMERA_NOISE_M, frames.size)
+    noise = rng.normal(0.0, CAMERA_NOISE_M, round((hook + 40.0) / CAMERA_DT))
     at_hook = round(hook / DT)
+
+    def camera(until: float) -> tuple[np.ndarray, np.ndarray]:
+        t = np.arange(0.0, until, CAMERA_DT)
+        return t, np.interp(t, np.arange(eta.size) * DT, eta) + noise[:t.size]
 
     def finish(wait_end: int, reason: str) -> None:
         run.waits.append(wait_end * DT - hook)
@@ -279,47 +290,61 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
     if run.mode == "passive" or passive_end == at_hook:
         finish(passive_end, "waited" if run.mode == "passive" else "already settled")
         return
-    started = time.perf_counter()
     flask = run.flask
-    if run.mode == "fitted":
+    fitted = run.mode == "fitted"
+    if fitted:
+        frame_t, frames = camera(hook)
         fit = fit_flask(MODEL, acc, DT, frame_t, frames, acc.size * DT)
         if fit is not None:
             flask.fits.add(fit)
-    observed = frame_t >= motion_end
-    startup = flask.startup_s if run.mode == "fitted" else 0.0
-    delay = flask.delay_s(ACTUATION_DELAY_S) if run.mode == "fitted" else ACTUATION_DELAY_S
-    model = flask.model(MODEL) if run.mode == "fitted" else MODEL
-    lead = run.lead.lead_s
-    decision = decide(model, frames[observed], CAMERA_DT, threshold_m=THRESHOLD_M,
-                      lead_s=lead + startup + delay, measurement_std_m=CAMERA_NOISE_M)
-    planning = time.perf_counter() - started
-    run.lead.add(planning)
-    if decision.move is None:
-        finish(passive_end, decision.reason.split("(")[0].strip())
-        return
-    if planning > lead:
-        finish(passive_end, "planning overran")
-        return
-    actual = STARTUP_S + abs(rng.normal(0.0, STARTUP_SPREAD_S))
-    if run.mode == "nominal":
-        actual += IK_INSIDE_S
-    else:
-        flask.startups.append(actual)
-    first = frame_t[observed][-1] + lead + actual  # the move's first setpoint (s)
-    move = np.asarray(decision.move.recipe.a)
-    k0 = round(first / DT) + lag
-    damped = drive.copy()
-    damped[k0: k0 + move.size] += move
-    eta = truth.simulate(damped, DT)
-    returned = k0 - lag + move.size + round(STREAM_END_S / DT)
-    end = quiet_from(eta, returned)
-    run.part("lead", lead)
-    run.part("start-up", actual)
-    run.part("move", move.size * DT)
-    run.part("after the move", (end - returned) * DT + STREAM_END_S)
-    run.part("|η| after the move (mm)", float(np.max(np.abs(eta[k0 + move.size:
-                                                                 k0 + move.size + 50]))) * 1e3)
-    finish(end, "damped")
+    now, since, moves, reason = hook, motion_end, 0, ""
+    while moves < (MAX_MOVES if fitted else 1):
+        frame_t, frames = camera(now)
+        observed = frame_t >= max(since, now - (OBSERVE_WINDOW_S if fitted else 1e9))
+        startup = flask.startup_s if fitted else 0.0
+        delay = flask.delay_s(ACTUATION_DELAY_S) if fitted else ACTUATION_DELAY_S
+        lead = run.lead.lead_s
+        started = time.perf_counter()
+        decision = decide(flask.model(MODEL) if fitted else MODEL, frames[observed], CAMERA_DT,
+                          threshold_m=THRESHOLD_M, lead_s=lead + startup + delay,
+                          measurement_std_m=CAMERA_NOISE_M)
+        planning = time.perf_counter() - started
+        run.lead.add(planning)
+        now += planning
+        if decision.move is None:
+            reason = decision.reason.split("(")[0].strip()
+            if (fitted and reason.startswith("wait: poor estimate")
+                    and now + RETRY_S < hook + RETRY_BUDGET_S):
+                now += RETRY_S
+                continue
+            break
+        if planning > lead:
+            reason = "planning overran"
+            break
+        actual = STARTUP_S + abs(rng.normal(0.0, STARTUP_SPREAD_S))
+        if fitted:
+            flask.startups.append(actual)
+        else:
+            actual += IK_INSIDE_S
+        first = frame_t[observed][-1] + lead + actual  # the move's first setpoint (s)
+        move = np.asarray(decision.move.recipe.a)
+        k0 = round(first / DT) + lag
+        drive[k0: k0 + move.size] += move
+        eta = truth.simulate(drive, DT)
+        since = now = first + move.size * DT + STREAM_END_S
+        run.part("lead", lead)
+        run.part("start-up", actual)
+        run.part("move", move.size * DT)
+        moves, reason = moves + 1, "damped"
+        now += OBSERVE_S
+        _, seen = camera(now)
+        if np.max(np.abs(seen[-round(OBSERVE_S / CAMERA_DT):])) <= RESIDUAL_SHARE * THRESHOLD_M:
+            break
+    end = quiet_from(eta, round(now / DT))
+    if moves:
+        run.part("moves", moves)
+        run.part("after the last move", end * DT - since)
+    finish(end, reason)
 
 
 def settling(name: str, truth: LiquidTruth, trials: int) -> None:

@@ -45,7 +45,24 @@ from plans.settling.identify import FitHistory, FlaskFit, fit_flask
 log = structlog.get_logger("labd.settle")
 
 OBSERVE_S = 0.3
-"""s of frames after the motion's end that the observer reads (about one sloshing period)."""
+"""s of frames after the motion's end before the observer reads them (about one period)."""
+
+OBSERVE_WINDOW_S = 0.6
+"""The observer reads at most the last this many s of frames (about two periods)."""
+
+MAX_MOVES = 2
+"""Damping moves per hook: a second one when the first left residual, and no more."""
+
+RETRY_S = 0.5
+"""s to let a slosh the model did not explain decay before the next decision."""
+
+RETRY_BUDGET_S = 4.0
+"""s after the hook's start past which a poor estimate is not retried: a large slosh (the twin's
+hardening shifts its frequency by several % above ~10 mm) decays into the linear model's range
+within that, and beyond it the camera wait alone does as well."""
+
+RESIDUAL_SHARE = 0.8
+"""A move that leaves a measured |η| above this share of the threshold gets another round."""
 
 LEAD_S = 0.6
 """s from the last frame read to the damping move's start: the planning budget before any
@@ -164,12 +181,14 @@ class ActiveSettleOutcome:
     planning_s: float = 0.0
     flask: dict[str, Any] = field(default_factory=dict)
     startup_error_s: float | None = None
-    """How much later (s) than planned for the move's first setpoint went out."""
+    """How much later (s) than planned for the (last) move's first setpoint went out."""
+    rounds: list[str] = field(default_factory=list)
+    """Each round's decision, when the hook took more than one."""
 
     def detail(self) -> dict[str, Any]:
         return {"damped": self.damped, "reason": self.reason, "move_s": self.move_s,
                 "planning_s": self.planning_s, "flask": self.flask,
-                "startup_error_s": self.startup_error_s}
+                "startup_error_s": self.startup_error_s, "rounds": self.rounds}
 
 
 def enabled(rule: SettleRule, *, simulated: bool, has_camera: bool) -> bool:
@@ -200,7 +219,10 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
                           flask: FlaskTracker | None = None,
                           motion: MotionRecord | None = None,
                           actuation_delay_s: float = 0.0) -> ActiveSettleOutcome:
-    """Observe, decide, and run a damping move back to `pose` if it is worth it.
+    """Observe, decide, and run a damping move back to `pose` if it is worth it. Decide again
+    `RETRY_S` later while the estimate is poor (a large slosh the linear model does not explain
+    decays into one it does), for up to `RETRY_BUDGET_S`; and once more after a move that left
+    more than `RESIDUAL_SHARE` of the threshold (at most `MAX_MOVES` moves).
 
     `lead` keeps the planning times across trials (a fresh one budgets `LEAD_S`), `flask` the
     fitted flask and the arm's start-up times; `motion` is the trial that just ended, fitted if
@@ -213,7 +235,50 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
     await flask.collect(wait=False)
     if motion is not None and motion.end_ns == last_motion_end_ns:
         flask.start_fit(model, motion, monitor)
-    times, eta = monitor.since(last_motion_end_ns)
+    rounds: list[ActiveSettleOutcome] = []
+    since, moves = last_motion_end_ns, 0
+    retry_until = time.monotonic_ns() + int(RETRY_BUDGET_S * 1e9)
+    while True:
+        outcome = await _one_round(rule, monitor=monitor, model=model, limits=limits,
+                                   robot=robot, pose=pose, since_ns=since,
+                                   camera_dt=camera_dt, lead=lead, flask=flask,
+                                   actuation_delay_s=actuation_delay_s)
+        rounds.append(outcome)
+        if outcome.damped:
+            moves += 1
+            since = time.monotonic_ns()
+            if moves >= MAX_MOVES:
+                break
+            await asyncio.sleep(OBSERVE_S)
+            _, eta = monitor.since(since)
+            if not eta or max(abs(e) for e in eta) <= RESIDUAL_SHARE * rule.threshold_m:
+                break
+        elif (outcome.reason.startswith("wait: poor estimate")
+              and time.monotonic_ns() + int(RETRY_S * 1e9) < retry_until):
+            await asyncio.sleep(RETRY_S)
+        else:
+            break
+    return _combined(rounds, flask)
+
+
+def _combined(rounds: list[ActiveSettleOutcome], flask: FlaskTracker) -> ActiveSettleOutcome:
+    """The hook's outcome over its rounds: damped if any round moved, the last round's reason,
+    the moves' and the planning's total times."""
+    moves = [r for r in rounds if r.damped]
+    return ActiveSettleOutcome(
+        bool(moves), rounds[-1].reason if not moves else moves[-1].reason,
+        sum(r.move_s for r in moves), sum(r.planning_s for r in rounds), flask=flask.detail(),
+        startup_error_s=moves[-1].startup_error_s if moves else None,
+        rounds=[r.reason for r in rounds])
+
+
+async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDModel,
+                     limits: Limits, robot: StationRobot, pose: Pose, since_ns: int,
+                     camera_dt: float, lead: LeadBudget, flask: FlaskTracker,
+                     actuation_delay_s: float) -> ActiveSettleOutcome:
+    """One decision on the frames since `since_ns` (at most the last `OBSERVE_WINDOW_S`), and
+    the move if it is worth it."""
+    times, eta = monitor.since(since_ns)
     now = time.monotonic_ns()
     if times and now - times[-1] < FRESH_NS and \
             monitor.settled_for(rule.threshold_m, now)[0] >= rule.hold_s:
@@ -223,9 +288,13 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
         return ActiveSettleOutcome(False, "wait: already settled", flask=flask.detail())
     if not flask.fits.fits:
         await flask.collect(wait=True)  # the first trial: its own fit beats the nominal model
-        times, eta = monitor.since(last_motion_end_ns)
+        times, eta = monitor.since(since_ns)
     started = time.perf_counter()
-    frames = frames_on_grid(times, eta, last_motion_end_ns, camera_dt)
+    # The recent frames alone: the liquid's state now is in them, and the frames of a larger
+    # slosh before would only make the linear model look wrong.
+    window_start = max(since_ns, (times[-1] if times else now) - int(OBSERVE_WINDOW_S * 1e9))
+    first = next((k for k, t in enumerate(times) if t >= window_start), len(times))
+    frames = frames_on_grid(times[first:], eta[first:], window_start, camera_dt)
     last_frame_ns = times[-1] if times else time.monotonic_ns()
     # The estimate is for the last frame; the model propagates it to when the liquid feels the
     # move's first sample: the planning lead, the arm's start-up, then the fitted delay.

@@ -10,8 +10,15 @@ camera saw the liquid answer, and the recording's tail after the motion is a fre
 - The tail gives the first mode's frequency and damping: η(t) ≈ e^{−σt}(A cos ω_d t + B sin ω_d t)
   + c, fitted by variable projection (A, B, c linear; ω_d, σ by least squares).
 - With those, the whole record gives the gain and the delay: the scaled model's response to the
-  commanded acceleration, shifted by τ and scaled by g, plus a free decay of whatever was moving
-  at the start, by linear least squares for each τ of a grid, refined by a parabola.
+  commanded acceleration, shifted by τ and scaled by g (plus its square, for crests higher than
+  troughs), plus a free decay of whatever was moving at the start, by linear least squares for
+  each τ of a grid, refined by a parabola.
+
+`plans.ilc.identify` fits the same scalings for the learning loop, by one least-squares run from
+the nominal model over records that start at rest; a settling fit must also give the delay
+(which `ScaledMSDModel` leaves out, and a damping move cannot do without), allow a liquid still
+moving when the trial began, work on camera frame times, and say when it failed (`r2`), and the
+tail-first order keeps the delay's search off the wrong period.
 
 The delay is counted from the moment the first setpoint was sent, so it holds everything between
 a setpoint leaving the host and the liquid answering (the RTC buffer, the servo lag, the liquid's
@@ -143,7 +150,10 @@ def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLi
     delays = np.arange(0.0, MAX_DELAY_S + DELAY_STEP_S / 2, DELAY_STEP_S)
     costs, gains = [], []
     for tau in delays:
-        columns = np.column_stack([np.interp(t - tau, grid, forced, left=0.0), free])
+        response = np.interp(t - tau, grid, forced, left=0.0)
+        # The square term takes up crests that rise higher than troughs sink, which would
+        # otherwise bias the gain on a large slosh.
+        columns = np.column_stack([response, response**2, free])
         coef, *_ = np.linalg.lstsq(columns, y, rcond=None)
         r = columns @ coef - y
         costs.append(float(r @ r))
