@@ -11,6 +11,7 @@ import pytest
 
 from labd.scheduler.placement import Workspace
 from plans.models import EXAMPLE_TANK, MSDModel
+from plans.models.kernel import Scalings
 from plans.models.learned import LearnedModel, ModelCardError
 from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem, plan
@@ -65,7 +66,7 @@ def test_fixed_point_iteration_converges_when_the_scalings_depend_on_the_motion(
     learned = plan_on_learned(problem, model)
     assert learned.converged and len(learned.iterations) >= 3
     changes = [it.detail["scalings_change"] for it in learned.iterations]
-    assert changes[-1] <= 1e-5 < changes[0]
+    assert changes[-1] <= learned_module.SCALINGS_TOLERANCE < changes[0]
     # At the fixed point the network's scalings for the plan are the ones it was planned with.
     judge = LearnedJudge(problem, model)
     found = model.scalings(judge.padded(np.asarray(learned.recipe.a)))
@@ -188,3 +189,25 @@ def test_compare_without_a_model_is_refused(tmp_path: Path) -> None:
 
     assert main(["plan", "optimal", "--goal", "time", "--compare",
                  str(tmp_path / "x.onnx")]) != 0
+
+
+def test_the_fixed_point_is_reached_through_the_float32_jitter_of_a_trained_network(
+        models: dict[str, LearnedModel], monkeypatch: pytest.MonkeyPatch) -> None:
+    """A trained network's scalings move by a few 1e-4 between iterates that agree (float32, a
+    duration flipping on the grid): that is converged, and the plan is the scaled model's."""
+    model = models["constant"]
+    exact = model.scalings
+    calls = iter(range(100))
+
+    def jittering(acc: np.ndarray) -> Scalings | None:
+        found = exact(acc)
+        return found._replace(gain=found.gain * (1 + 4e-4 * (-1) ** next(calls)))
+
+    monkeypatch.setattr(model, "scalings", jittering)
+    problem = OCPProblem(goal="time", distance=0.6, eta_max=0.005)
+    learned = plan_on_learned(problem, model)
+    assert learned.converged and len(learned.iterations) <= 3
+    direct = plan(problem.model_copy(update={"model": ScaledMSDModel(
+        tank=EXAMPLE_TANK, frequency_scale=0.95, gain_scale=1.2)}))
+    assert learned.recipe.meta["duration_s"] == pytest.approx(direct.meta["duration_s"],
+                                                              abs=2 * problem.dt)

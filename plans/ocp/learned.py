@@ -248,8 +248,17 @@ def _solve_convex(problem: OCPProblem) -> tuple[FloatArray, SolveReport]:
     return solve_slosh(problem, problem.n_intervals)
 
 
+SCALINGS_TOLERANCE = 1e-3
+"""Largest |log| change of any scaling between the plan's model and the network's scalings for
+the plan at which the fixed point is reached (0.1 %, which moves the peak by about as much: 5 µm
+at 5 mm). The network speaks float32 and a time-optimal duration moves on the 4 ms grid, so the
+scalings of a trained model jitter by a few 1e-4 between iterates that agree: with 1e-5 the
+9,822-trial tuning model sat at 1.220 s for five iterations, changes 3e-4 to 7e-4, and was
+declared unconverged."""
+
+
 def _fixed_point(problem: OCPProblem, judge: LearnedJudge, name: str | None, max_iter: int,
-                 tolerance: float = 1e-5) -> tuple[Recipe, list[Iteration], bool]:
+                 tolerance: float = SCALINGS_TOLERANCE) -> tuple[Recipe, list[Iteration], bool]:
     """Plan on the scaled model until the network's scalings for the plan are those planned with.
 
     Without convergence (a time-optimal duration can flip between two grid samples), the
