@@ -519,10 +519,19 @@ def _settle_figures(lines: list[dict]) -> str:
         if reason is not None:
             key = " ".join(reason.split("(")[0].split()[:3])  # "wait: poor estimate", …
             reasons[key] = reasons.get(key, 0) + 1
+    hooks = [line["details"]["active_settling"] for line in lines
+             if "active_settling" in line["details"]]
+    moved = [h for h in hooks if h["damped"]]
+    errors = [h["startup_error_s"] for h in moved if h.get("startup_error_s") is not None]
+    flask = (f"; moves mean {np.mean([h['move_s'] for h in moved]):.2f} s, rounds mean "
+             f"{np.mean([len(h.get('rounds') or [1]) for h in moved]):.1f}, start-up error "
+             f"mean {np.mean(errors) * 1e3:.0f} ms (|max| {np.max(np.abs(errors)) * 1e3:.0f})"
+             f"; planning mean {np.mean([h['planning_s'] for h in hooks]):.2f} s; last fit "
+             f"{hooks[-1].get('flask', {}).get('fit')}" if moved and errors else "")
     return (f"wait mean {np.mean(waits):.2f} s, max {np.max(waits):.2f} s; "
             f"{3600 * len(lines) / span:.0f} trials/h; |η| at the start mean "
             f"{np.mean(starts) * 1e3:.3f} mm, max {np.max(starts) * 1e3:.3f} mm; damped {damped}"
-            f" of {len(lines)}" + (f"; decisions {reasons}" if reasons else ""))
+            f" of {len(lines)}" + (f"; decisions {reasons}" if reasons else "") + flask)
 
 
 def settling_through_the_daemon(config: LiquidTruthConfig, trials: int) -> None:
