@@ -4,6 +4,7 @@ waiting when the camera goes silent or the frames make no sense."""
 
 from __future__ import annotations
 
+import asyncio
 import time
 from functools import cache
 from typing import Any, cast
@@ -29,7 +30,7 @@ from plans.models import EXAMPLE_TANK, MSDModel
 from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem, plan
 from plans.recipe import Limits, Recipe
-from plans.settling.decide import decide
+from plans.settling.decide import SettleDecision, decide
 from tests.test_run_engine import HOME, FakeRobot
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -206,6 +207,46 @@ async def test_frames_the_model_cannot_explain_fall_back_to_waiting() -> None:
                                     lead=LeadBudget(ceiling_s=LEAD_S))
     assert not outcome.damped and "poor estimate" in outcome.reason
     assert robot.runs == []
+
+
+async def test_a_poor_estimate_is_retried_while_the_camera_is_live() -> None:
+    """A slosh the model does not explain at first (a large one, say) is decided on again
+    RETRY_S later, with the frames that came since, and damped then."""
+    monitor, robot = SettleMonitor(), FakeRobot()
+    state = _state_after_fast_move()
+    end = time.monotonic_ns()
+    decisions: list[str] = []
+
+    decay = MODEL.simulate(np.zeros(round(10.0 / CAMERA_DT)), CAMERA_DT, initial_state=state)
+
+    async def camera() -> None:  # the liquid's free decay, frame by frame, as it happens
+        while True:
+            now = time.monotonic_ns()
+            monitor.add(now, float(decay[min(round((now - end) / 1e9 / CAMERA_DT),
+                                             decay.size - 1)]))
+            await asyncio.sleep(CAMERA_DT)
+
+    def poor_then_real(*args: Any, **kwargs: Any) -> Any:
+        if not decisions:
+            decisions.append("poor")
+            return SettleDecision(None, "wait: poor estimate (made up)")
+        decisions.append("real")
+        return decide(*args, **kwargs)
+
+    feeder = asyncio.create_task(camera())
+    try:
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(active_settle, "decide", poor_then_real)
+            outcome = await settle_actively(RULE, monitor=monitor, model=MODEL,
+                                            limits=Limits(), robot=robot, pose=HOME,
+                                            last_motion_end_ns=end,
+                                            lead=LeadBudget(ceiling_s=LEAD_S))
+    finally:
+        feeder.cancel()
+    assert decisions[:2] == ["poor", "real"]
+    assert outcome.rounds[0] == "wait: poor estimate (made up)"
+    assert outcome.damped, outcome.rounds
+    assert robot.runs[0] == "damping"
 
 
 async def test_liquid_already_still_is_not_observed_nor_planned_for() -> None:

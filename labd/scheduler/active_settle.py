@@ -253,12 +253,18 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
             _, eta = monitor.since(since)
             if not eta or max(abs(e) for e in eta) <= RESIDUAL_SHARE * rule.threshold_m:
                 break
-        elif (outcome.reason.startswith("wait: poor estimate")
+        elif (outcome.reason.startswith("wait: poor estimate") and _live(monitor)
               and time.monotonic_ns() + int(RETRY_S * 1e9) < retry_until):
             await asyncio.sleep(RETRY_S)
         else:
             break
     return _combined(rounds, flask)
+
+
+def _live(monitor: SettleMonitor) -> bool:
+    """True if the camera's last trusted frame is fresh: a retry has new frames to read."""
+    times, _ = monitor.since(time.monotonic_ns() - FRESH_NS)
+    return bool(times)
 
 
 def _combined(rounds: list[ActiveSettleOutcome], flask: FlaskTracker) -> ActiveSettleOutcome:
