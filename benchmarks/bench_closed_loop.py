@@ -320,6 +320,9 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
             break
         if planning > lead:
             reason = "planning overran"
+            if now + RETRY_S < hook + RETRY_BUDGET_S:
+                now += RETRY_S
+                continue
             break
         actual = STARTUP_S + abs(rng.normal(0.0, STARTUP_SPREAD_S))
         if fitted:

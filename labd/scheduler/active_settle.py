@@ -56,6 +56,10 @@ MAX_MOVES = 2
 RETRY_S = 0.5
 """s to let a slosh the model did not explain decay before the next decision."""
 
+RETRIED = ("wait: poor estimate", "wait: planning overran")
+"""Decisions worth taking again a moment later: the slosh decays into the model's range, and a
+planning run that a stall made late is rare twice (the lead has grown for it meanwhile)."""
+
 RETRY_BUDGET_S = 4.0
 """s after the hook's start past which a poor estimate is not retried: a large slosh (the twin's
 hardening shifts its frequency by several % above ~10 mm) decays into the linear model's range
@@ -221,8 +225,9 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
                           actuation_delay_s: float = 0.0) -> ActiveSettleOutcome:
     """Observe, decide, and run a damping move back to `pose` if it is worth it. Decide again
     `RETRY_S` later while the estimate is poor (a large slosh the linear model does not explain
-    decays into one it does), for up to `RETRY_BUDGET_S`; and once more after a move that left
-    more than `RESIDUAL_SHARE` of the threshold (at most `MAX_MOVES` moves).
+    decays into one it does) or the planning overran its lead, for up to `RETRY_BUDGET_S`, if the
+    camera is live; and once more after a move that left more than `RESIDUAL_SHARE` of the
+    threshold (at most `MAX_MOVES` moves).
 
     `lead` keeps the planning times across trials (a fresh one budgets `LEAD_S`), `flask` the
     fitted flask and the arm's start-up times; `motion` is the trial that just ended, fitted if
@@ -253,7 +258,7 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
             _, eta = monitor.since(since)
             if not eta or max(abs(e) for e in eta) <= RESIDUAL_SHARE * rule.threshold_m:
                 break
-        elif (outcome.reason.startswith("wait: poor estimate") and _live(monitor)
+        elif (outcome.reason.startswith(RETRIED) and _live(monitor)
               and time.monotonic_ns() + int(RETRY_S * 1e9) < retry_until):
             await asyncio.sleep(RETRY_S)
         else:
