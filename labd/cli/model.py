@@ -76,6 +76,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     tune.add_argument("--study", default="labd", help="study name (default labd)")
     tune.add_argument("--epochs", type=int, default=30, help="most epochs per trial")
     tune.add_argument("--patience", type=int, default=5)
+    tune.add_argument("--trial-budget", type=float, default=1800.0, metavar="SECONDS",
+                      help="wall time one trial may take; a trial over it, or that cannot "
+                      "finish within it at its pace, is pruned with the reason (default 1800)")
     tune.set_defaults(handler=tune_command)
 
     evaluate = sub.add_parser("evaluate", help="seed Table 1 for learned models on a dataset")
@@ -151,7 +154,7 @@ def train_command(args: argparse.Namespace) -> int:
 def tune_command(args: argparse.Namespace) -> int:
     device = _prepare_torch(args)
     from plans.learning.dataset import load_dataset
-    from plans.learning.tune import TuneSettings, default_storage, tune
+    from plans.learning.tune import TuneSettings, default_storage, summary, tune
 
     args.output.mkdir(parents=True, exist_ok=True)
     settings = TuneSettings(args.arch, trials=args.trials,
@@ -159,17 +162,10 @@ def tune_command(args: argparse.Namespace) -> int:
                             study=args.study, max_epochs=args.epochs, patience=args.patience,
                             decimation=args.decimation,
                             selection_fraction=args.selection_fraction, seed=args.seed,
-                            device=device,
-                            progress=not args.quiet)
+                            device=device, progress=not args.quiet,
+                            trial_budget_s=args.trial_budget)
     study = tune(settings, load_dataset(args.data), args.output)
-    complete = [t for t in study.trials if t.value is not None]
-    summary: dict[str, object] = {"study": args.study, "trials": len(study.trials),
-                                  "complete": len(complete)}
-    if complete:
-        best = study.best_trial
-        summary |= {"best_trial": best.number, "best_selection_rmse_m": best.value,
-                    "best_params": best.params, "best_model": best.user_attrs.get("model")}
-    print(json.dumps(summary, indent=2))
+    print(json.dumps(summary(study), indent=2))
     return 0
 
 

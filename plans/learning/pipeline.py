@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from plans.learning.budget import TimeBudget
 from plans.learning.dataset import Dataset
 from plans.learning.evaluate import table, trial_figures
 from plans.learning.export import export_onnx, make_card
@@ -51,9 +52,11 @@ def validation_metrics(net: SloshNet, data: Dataset) -> dict[str, float]:
 
 
 def fit(settings: TrainSettings, data: Dataset, out_dir: Path, *, name: str | None = None,
-        resume: bool = False, on_epoch: EpochCallback | None = None) -> Fitted:
-    """Train `settings` on `data` in `out_dir`, and export the best network to model.onnx."""
-    result = train(settings, data, out_dir, resume=resume, on_epoch=on_epoch)
+        resume: bool = False, on_epoch: EpochCallback | None = None,
+        budget: TimeBudget | None = None) -> Fitted:
+    """Train `settings` on `data` in `out_dir` (within `budget`, if given: `train`), and export
+    the best network to model.onnx."""
+    result = train(settings, data, out_dir, resume=resume, on_epoch=on_epoch, budget=budget)
     metrics = validation_metrics(result.net, data)
     card = make_card(name or f"{settings.architecture}-{data.sha256[:8]}", result.net, data,
                      settings.hyper, metrics,

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from plans.learning.budget import NonFiniteLossError, TimeBudget
 from plans.learning.dataset import Dataset
 from plans.learning.networks import Hyperparameters, SloshNet, eta_scale, predict, regularisation
 from plans.models.learned import Architecture
@@ -155,12 +156,16 @@ def _identity(settings: TrainSettings, data: Dataset) -> dict[str, Any]:
 
 
 def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool = False,
-          on_epoch: EpochCallback | None = None) -> TrainResult:
+          on_epoch: EpochCallback | None = None, budget: TimeBudget | None = None) -> TrainResult:
     """Train until `max_epochs` or `patience` epochs without a better selection RMSE.
 
     A checkpoint is written to `out_dir/checkpoint.pt` after every epoch. With `resume`, training
-    continues from it (refused if it was made with other settings or data).
+    continues from it (refused if it was made with other settings or data). With a `budget`, the
+    run raises `OverBudgetError` once it cannot finish within it; a NaN or infinite loss raises
+    `NonFiniteLossError` at the batch where it appears.
     """
+    if budget is not None:
+        budget.start()
     out_dir.mkdir(parents=True, exist_ok=True)
     h = settings.hyper
     per_trial = h.loss == "trials"
@@ -205,20 +210,30 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
         bar = tqdm(batches, desc=f"epoch {epoch + 1}/{settings.max_epochs}", unit="batch",
                    leave=False, disable=not settings.progress)
         data_loss_sum, reg_sum = 0.0, 0.0
-        for rows in bar:
+        for batch, rows in enumerate(bar, start=1):
             index = torch.as_tensor(rows, device=settings.device)
             outputs = predict(net, data.model, train_split.acc[index], data.dt)
             data_loss, fit_loss = _data_losses(outputs, train_split.eta[index] / scale,
                                                train_split.mask[index], scale, per_trial)
             reg = regularisation(net, outputs, h)
+            loss = fit_loss + reg
+            if not torch.isfinite(loss):
+                # Past this point every weight would turn NaN and the run would idle to its end.
+                raise NonFiniteLossError(
+                    f"epoch {epoch + 1}, batch {batch}/{len(batches)}: the training loss is "
+                    f"{loss.item()} (learning rate {optimiser.param_groups[0]['lr']:.3g})")
             optimiser.zero_grad()
-            (fit_loss + reg).backward()
+            loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), GRADIENT_CLIP)
             optimiser.step()
             data_loss_sum += data_loss.item() * len(rows)
             reg_sum += reg.item() * len(rows)
             bar.set_postfix(eq12=f"{data_loss.item():.4f}", reg=f"{reg.item():.4f}")
+            if budget is not None:
+                budget.check_batch(epoch + 1, batch, len(batches))
         selection_rmse = evaluate_rmse(net, data, selection, max(h.batch_size, 64), per_trial)
+        if not math.isfinite(selection_rmse):
+            raise NonFiniteLossError(f"epoch {epoch + 1}: the selection RMSE is {selection_rmse}")
         record = {"epoch": epoch + 1, "train_loss": data_loss_sum / n_train,
                   "train_regularisation": reg_sum / n_train, "selection_rmse_m": selection_rmse,
                   "learning_rate": optimiser.param_groups[0]["lr"]}
@@ -242,6 +257,10 @@ def train(settings: TrainSettings, data: Dataset, out_dir: Path, *, resume: bool
                     "bad": bad_epochs}, checkpoint_path)
         if on_epoch is not None:
             on_epoch(epoch + 1, selection_rmse)
+        if budget is not None and not stopped_early:
+            # Early stopping cannot end the run before `patience` epochs without a better one.
+            budget.check_epoch(epoch + 1 - start_epoch,
+                               min(settings.max_epochs - epoch - 1, settings.patience - bad_epochs))
 
     net.load_state_dict(best["state"])
     net.eval()
