@@ -17,6 +17,7 @@ import optuna
 import pytest
 import torch
 
+from labd.cli import main
 from plans.learning.budget import OverBudgetError, TimeBudget
 from plans.learning.dataset import Dataset, load_dataset
 from plans.learning.networks import Hyperparameters
@@ -117,3 +118,11 @@ def test_a_diverging_trial_fails_with_the_reason_and_the_search_goes_on(
                and "training loss is nan" in s["reason"] for s in report["stopped"])
     study = optuna.load_study(study_name="nan", storage=default_storage(tmp_path))
     assert all(t.state == optuna.trial.TrialState.FAIL for t in study.trials)
+
+
+def test_a_bad_budget_is_refused_before_the_study_is_touched(twin_dataset: Path, tmp_path: Path,
+                                                             capsys) -> None:
+    assert main(["model", "tune", "--arch", "tuning", "--data", str(twin_dataset),
+                 "-o", str(tmp_path), "--trials", "2", "--trial-budget", "0", "--quiet"]) == 2
+    assert "trial budget must be more than 0 s, got 0.0" in capsys.readouterr().err
+    assert not (tmp_path / "optuna.db").exists()

@@ -62,6 +62,16 @@ class TuneSettings:
     clock: Callable[[], float] = field(default=time.monotonic, repr=False)
     """Where trial budgets read the time (s); tests give their own."""
 
+    def __post_init__(self) -> None:
+        # Refused before the study is opened, so a bad request adds no trial to it.
+        for name, value, least in (("trials", self.trials, 1), ("heartbeat_s", self.heartbeat_s, 1),
+                                   ("max_epochs", self.max_epochs, 1),
+                                   ("patience", self.patience, 1)):
+            if value < least:
+                raise ValueError(f"{name} must be at least {least}, got {value}")
+        if not self.trial_budget_s > 0:
+            raise ValueError(f"trial budget must be more than 0 s, got {self.trial_budget_s}")
+
 
 # A child of Optuna's logger: the search's lines come out with Optuna's own, on stderr, in its
 # format and at its verbosity.
