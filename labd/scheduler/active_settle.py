@@ -25,7 +25,9 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from statistics import median
 from typing import Any
 
@@ -143,17 +145,21 @@ class FlaskTracker:
         fit = self.fits.current
         return actuation_delay_s if fit is None else fit.delay_s
 
-    def start_fit(self, nominal: MSDModel, motion: MotionRecord, monitor: SettleMonitor) -> None:
-        """Fit the flask from `motion` and the frames since, in a worker thread; the result
-        joins the history when `collect` finds it done. One fit at a time: a trial whose
-        predecessor's fit still runs is not fitted."""
-        if self._pending is not None and not self._pending.done():
-            return
+    def record(self, nominal: MSDModel, motion: MotionRecord,
+               monitor: SettleMonitor) -> Callable[[], FlaskFit | None]:
+        """The fit of `motion` on the frames seen so far (before any damping move, which the
+        record does not hold), as a call to make later."""
         times, eta = monitor.since(motion.first_send_ns)
         t = (np.asarray(times, dtype=np.float64) - motion.first_send_ns) / 1e9
-        self._pending = asyncio.create_task(asyncio.to_thread(
-            fit_flask, nominal, motion.acc, motion.dt, t, np.asarray(eta),
-            motion.acc.size * motion.dt))
+        return partial(fit_flask, nominal, motion.acc, motion.dt, t, np.asarray(eta),
+                       motion.acc.size * motion.dt)
+
+    def start_fit(self, fit: Callable[[], FlaskFit | None]) -> None:
+        """Run `fit` in a worker thread; the result joins the history when `collect` finds it
+        done. One fit at a time: a trial whose predecessor's fit still runs is not fitted."""
+        if self._pending is not None and not self._pending.done():
+            return
+        self._pending = asyncio.create_task(asyncio.to_thread(fit))
 
     async def collect(self, *, wait: bool) -> None:
         """Add a finished fit to the history; with `wait`, wait for a running one first."""
@@ -238,8 +244,12 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
     observe_end = last_motion_end_ns + int(OBSERVE_S * 1e9)
     await asyncio.sleep(max(0.0, (observe_end - time.monotonic_ns()) / 1e9))
     await flask.collect(wait=False)
+    fit = None
     if motion is not None and motion.end_ns == last_motion_end_ns:
-        flask.start_fit(model, motion, monitor)
+        fit = flask.record(model, motion, monitor)
+        if not flask.fits.fits:  # the first trial: its own fit, awaited, beats the nominal model
+            flask.start_fit(fit)
+            fit = None
     rounds: list[ActiveSettleOutcome] = []
     since, moves = last_motion_end_ns, 0
     retry_until = time.monotonic_ns() + int(RETRY_BUDGET_S * 1e9)
@@ -263,6 +273,9 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
             await asyncio.sleep(RETRY_S)
         else:
             break
+    if fit is not None:
+        # Off the critical path: while the camera wait confirms the settle.
+        flask.start_fit(fit)
     return _combined(rounds, flask)
 
 
@@ -295,10 +308,10 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
             monitor.settled_for(rule.threshold_m, now)[0] >= rule.hold_s:
         # Still by the camera's own rule, and the camera is live (a trial's recording tail often
         # sees to that): the wait that follows returns at once, and observing and planning
-        # would only cost time. The fit goes on in the background.
+        # would only cost time.
         return ActiveSettleOutcome(False, "wait: already settled", flask=flask.detail())
     if not flask.fits.fits:
-        await flask.collect(wait=True)  # the first trial: its own fit beats the nominal model
+        await flask.collect(wait=True)
         times, eta = monitor.since(since_ns)
     started = time.perf_counter()
     # The recent frames alone: the liquid's state now is in them, and the frames of a larger
