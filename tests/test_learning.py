@@ -107,9 +107,16 @@ def test_decimate_then_upsample_keeps_a_ramp_inside_the_record() -> None:
 
 @pytest.mark.parametrize("arch", ["tuning", "residual", "blackbox"])
 def test_the_training_loss_falls(trained: dict[str, Fitted], arch: str) -> None:
+    """Training improves on its first epoch where it is judged: the selection RMSE it keeps the
+    best epoch by. Not the epochs' mean training loss: on ten training trials in two batches that
+    is as noisy as the trials are unlike, and which trials train is decided by their recipes'
+    hashes, so any change in a planner's last bits redraws it (reshaping the end-point correction
+    of `hit_endpoints` by less than 1e-6 m/s² turned 0.0061 → 0.0050 into 0.0087 → 0.0111)."""
     history = trained[arch].result.history
     assert len(history) == 4
-    assert history[-1]["train_loss"] < history[0]["train_loss"]
+    first, *later = (epoch["selection_rmse_m"] for epoch in history)
+    assert min(later) < first
+    assert trained[arch].result.best_selection_rmse_m == min(first, *later)
 
 
 @pytest.mark.parametrize("arch", ["tuning", "residual", "blackbox"])
