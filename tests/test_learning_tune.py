@@ -3,12 +3,20 @@
 On the 1,200-trajectory set a trial at the slow corner of the space (GRU 52 × 2 layers, batch 8,
 ~64 s an epoch under load) ran for minutes without a line of output and was taken for a hang.
 Each trial now has a budget and stops with the reason, and the search goes on. Time comes from a
-clock the test drives, so nothing here depends on how fast the machine is.
+clock the test drives, so nothing here depends on how fast the machine is. A trial whose worker
+was killed (the 1,200 search's 4th trial stayed "running" in its study) is failed by the next.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from contextlib import closing
 from pathlib import Path
 
 import h5py
@@ -25,7 +33,7 @@ from plans.learning.train import TrainSettings, train
 from plans.learning.tune import TuneSettings, default_storage, summary, tune
 
 torch.set_num_threads(1)
-
+ROOT = Path(__file__).resolve().parents[1]
 SMALL = Hyperparameters(hidden=8, batch_size=8)
 
 
@@ -126,3 +134,58 @@ def test_a_bad_budget_is_refused_before_the_study_is_touched(twin_dataset: Path,
                  "-o", str(tmp_path), "--trials", "2", "--trial-budget", "0", "--quiet"]) == 2
     assert "trial budget must be more than 0 s, got 0.0" in capsys.readouterr().err
     assert not (tmp_path / "optuna.db").exists()
+
+
+@pytest.mark.slow  # a worker process, killed
+def test_a_trial_whose_worker_was_killed_is_failed_by_the_next_worker(twin_dataset: Path,
+                                                                      tmp_path: Path) -> None:
+    storage = default_storage(tmp_path)
+    database = tmp_path / "optuna.db"
+    # A worker with a one-second heartbeat and a trial that would run for a long time.
+    worker = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, torch; from pathlib import Path\n"
+         "from plans.learning.dataset import load_dataset\n"
+         "from plans.learning.tune import TuneSettings, tune\n"
+         "torch.set_num_threads(1)\n"
+         f"tune(TuneSettings('tuning', trials=1, storage={storage!r}, study='killed', "
+         "max_epochs=10_000, patience=10_000, heartbeat_s=1), "
+         f"load_dataset({str(twin_dataset)!r}), Path({str(tmp_path / 'dead')!r}))"],
+        env={**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"},
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        _wait_for(lambda: _heartbeat_age_s(database) is not None or worker.poll() is not None)
+        assert worker.poll() is None, worker.stderr.read().decode(errors="replace")
+    finally:
+        worker.kill()
+        worker.wait()
+    # Its trial stays "running" until a worker sees three heartbeats missed (3 s here; the
+    # database keeps whole seconds, hence the margin).
+    _wait_for(lambda: (_heartbeat_age_s(database) or 0.0) > 5.0)
+    report = summary(tune(TuneSettings("tuning", trials=1, storage=storage, study="killed",
+                                       max_epochs=1, heartbeat_s=1), load_dataset(twin_dataset),
+                          tmp_path / "next"))
+    assert (report["trials"], report["failed"], report["complete"], report["running"]) == (
+        2, 1, 1, 0)
+    study = optuna.load_study(study_name="killed", storage=storage)
+    assert study.trials[0].state == optuna.trial.TrialState.FAIL
+
+
+def _heartbeat_age_s(database: Path) -> float | None:
+    """Seconds since the newest heartbeat in an Optuna SQLite file (its clock: UTC), if any."""
+    if not database.exists():
+        return None
+    with closing(sqlite3.connect(database)) as db:
+        try:
+            (age,), = db.execute("SELECT (julianday('now') - julianday(max(heartbeat))) * 86400 "
+                                 "FROM trial_heartbeats").fetchall()
+        except sqlite3.OperationalError:  # the tables are not made yet
+            return None
+    return age
+
+
+def _wait_for(condition: Callable[[], bool], timeout_s: float = 600.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not met"
+        time.sleep(0.2)
