@@ -435,6 +435,18 @@ class SimulatedDaemon:
         lines = self.client.call("results.list", {"campaigns": [added["campaign_id"]]})
         return lines["trials"]
 
+    def plant_peak(self, truth: LiquidTruth, line: dict) -> float:
+        """The peak |η| (m) the twin's whole plant gives the recipe a trial line ran, offline:
+        beside the camera's measured peak, it shows what the measurement reads of the truth."""
+        detail = self.client.call("queue.get", {"id": line["item_id"], "include_recipe": True})
+        recipe = Recipe.model_validate(detail["recipe"])
+        if recipe.name != line["recipe"]:
+            raise RuntimeError(f"item {line['item_id']} holds {recipe.name}, not the "
+                               f"{line['recipe']} it ran")
+        acc = np.asarray(recipe.a)
+        sign = -1.0 if line["mirrored"] else 1.0
+        return float(np.max(np.abs(through_the_servo(truth, sign * acc))))
+
     def residuals(self, campaign: str) -> list[float]:
         """A learning campaign's measured residual |η| after the motion (m), per iteration."""
         import sqlite3
@@ -490,10 +502,11 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
         first = runs[0]
         print(f"    analytic:       {first['duration_s']:.3f} s, measured peak "
               f"{first['peak_eta_measured_m'] * 1e3:.2f} mm (the loop's first trial)")
-        trail = ", ".join(f"{r['duration_s']:.3f} s/{r['peak_eta_measured_m'] * 1e3:.2f} mm"
-                          for r in runs)
+        trail = ", ".join(f"{r['duration_s']:.3f} s/{r['peak_eta_measured_m'] * 1e3:.2f} mm "
+                          f"(plant {daemon.plant_peak(truth, r) * 1e3:.2f})" for r in runs)
         final = runs[-1]
-        print(f"    learning:       {len(runs)} trials [{trail}] -> {final['learn_action']}; "
+        print(f"    learning (measured, and the plant's true peak offline): {len(runs)} "
+              f"trials [{trail}] -> {final['learn_action']}; "
               f"final {final['duration_s'] / bound:.3f}x the servo-aware bound "
               f"({final['duration_s'] / tailored:.3f}x the tailored one); later trials max "
               f"{max((r['peak_eta_measured_m'] for r in runs[1:]), default=0) * 1e3:.2f} mm")
