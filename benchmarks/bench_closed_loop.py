@@ -22,9 +22,9 @@ then the truth (`drivers.twin.plant`), printed beside the offline bound; and the
 and an acquisition campaign of `--trials` random recipes with active settling off and on (settle
 wait per trial including the damping decision and move, trials per hour, |η| at each start).
 
-    PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6] [--no-train]
-        [--daemon yes|no|only] [--twin both|default|sloshier] [--no-settling]
-        [--only-settling]
+    PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6]
+        [--no-train | --models DIR] [--daemon yes|no|only] [--twin both|default|sloshier]
+        [--no-settling] [--only-settling]
 """
 
 from __future__ import annotations
@@ -143,6 +143,18 @@ def train_models(config: LiquidTruthConfig, folder: Path, epochs: int, count: in
         fitted = fit(settings, data, folder / arch, name=arch)
         models[arch] = LearnedModel.load(fitted.path)
         print(f"    trained {arch}: {time.perf_counter() - start:.0f} s, {epochs} epochs")
+    return models
+
+
+def trained_models(folder: Path) -> dict:
+    """The learned models found under `folder` (ARCH/model.onnx), by architecture."""
+    from plans.models.learned import LearnedModel
+
+    found = {arch: folder / arch / "model.onnx" for arch in ("tuning", "residual", "blackbox")}
+    models = {arch: LearnedModel.load(path) for arch, path in found.items() if path.exists()}
+    if not models:
+        raise SystemExit(f"no tuning/, residual/ or blackbox/ model.onnx under {folder}")
+    print(f"    learned models from {folder}: {', '.join(models)}")
     return models
 
 
@@ -583,6 +595,10 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=6, help="training epochs (reduced)")
     parser.add_argument("--count", type=int, default=48, help="training trajectories")
     parser.add_argument("--no-train", action="store_true", help="skip the learned models")
+    parser.add_argument("--models", type=Path, metavar="DIR",
+                        help="the default twin's learned models from DIR/ARCH/model.onnx (e.g. "
+                             "`labd model train` on the seed's 9,822 set) instead of small ones "
+                             "trained here")
     parser.add_argument("--daemon", choices=["yes", "no", "only"], default="yes",
                         help="also run the must-show cases through the simulated daemon")
     parser.add_argument("--twin", choices=["both", *TWINS], default="both")
@@ -605,8 +621,12 @@ def main() -> int:
                 settling_through_the_daemon(config, args.trials)
             continue
         with tempfile.TemporaryDirectory() as folder:
-            models = ({} if args.no_train
-                      else train_models(config, Path(folder), args.epochs, args.count))
+            if args.no_train:
+                models = {}
+            elif args.models is not None and name == "default":
+                models = trained_models(args.models)
+            else:
+                models = train_models(config, Path(folder), args.epochs, args.count)
             if args.daemon != "only":
                 time_optimal(name, truth, models)
             if args.daemon != "no":
