@@ -15,7 +15,8 @@ recipe's accelerations, not the simulated daemon; the planners never see it. Per
 
 Then (`--daemon yes|only`) the same cases through the simulated daemon, `labd run` on the twin:
 the learned models' plans as single trials, and the campaign option `learn = {…}` for the time
-goal and for slosh at 1.5 s (its first trial is the analytic plan), with the liquid still to
+goal (with each correction: the tightened limit, then the fitted model) and for slosh at 1.5 s
+(its first trial is the analytic plan), with the liquid still to
 0.1 mm at each start. There the liquid follows the emulated servo's actual pose, so the bound the
 loop is held to is the servo-aware one: bisection on the twin's whole plant, the emulator's servo
 then the truth (`drivers.twin.plant`), printed beside the offline bound; and the demo campaign
@@ -509,19 +510,24 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
             line = daemon.run(_single(f"on-{arch}", recipe))[-1]
             print(f"    on {arch:9s}:   {line['duration_s']:.3f} s, measured peak "
                   f"{line['peak_eta_measured_m'] * 1e3:.2f} mm ({line['state']})")
-        lines = daemon.run(_learn("learn-time", target="time", eta_max=ETA_MAX, trials=5))
-        runs = [line for line in lines if line["learn_iteration"] is not None]
-        first = runs[0]
-        print(f"    analytic:       {first['duration_s']:.3f} s, measured peak "
-              f"{first['peak_eta_measured_m'] * 1e3:.2f} mm (the loop's first trial)")
-        trail = ", ".join(f"{r['duration_s']:.3f} s/{r['peak_eta_measured_m'] * 1e3:.2f} mm "
-                          f"(plant {daemon.plant_peak(truth, r) * 1e3:.2f})" for r in runs)
-        final = runs[-1]
-        print(f"    learning (measured, and the plant's true peak offline): {len(runs)} "
-              f"trials [{trail}] -> {final['learn_action']}; "
-              f"final {final['duration_s'] / bound:.3f}x the servo-aware bound "
-              f"({final['duration_s'] / tailored:.3f}x the tailored one); later trials max "
-              f"{max((r['peak_eta_measured_m'] for r in runs[1:]), default=0) * 1e3:.2f} mm")
+        for correction in ("limit", "model"):  # the tightened limit, then the fitted model
+            lines = daemon.run(_learn(f"learn-time-{correction}", target="time",
+                                      eta_max=ETA_MAX, trials=5, correction=correction))
+            runs = [line for line in lines if line["learn_iteration"] is not None]
+            first = runs[0]
+            if correction == "limit":
+                print(f"    analytic:       {first['duration_s']:.3f} s, measured peak "
+                      f"{first['peak_eta_measured_m'] * 1e3:.2f} mm (the loop's first trial)")
+            trail = ", ".join(f"{r['duration_s']:.3f} s/{r['peak_eta_measured_m'] * 1e3:.2f} "
+                              f"mm (plant {daemon.plant_peak(truth, r) * 1e3:.2f})"
+                              for r in runs)
+            final = runs[-1]
+            print(f"    learning, correction {correction} (measured, and the plant's true peak "
+                  f"offline): {len(runs)} trials [{trail}] -> {final['learn_action']}; "
+                  f"final {final['duration_s'] / bound:.3f}x the servo-aware bound "
+                  f"({final['duration_s'] / tailored:.3f}x the tailored one); later trials "
+                  f"max {max((r['peak_eta_measured_m'] for r in runs[1:]), default=0) * 1e3:.2f}"
+                  " mm")
         daemon.run(_learn("learn-slosh", target="slosh", duration=1.5, eta_max=ETA_MAX,
                           trials=4))
         residuals = daemon.residuals("learn-slosh")

@@ -153,7 +153,7 @@ class LearningLoop:
         low = (1.0 - self.spec.band) * self.spec.eta_max
         in_band = low <= peak <= self.spec.eta_max
         stop: tuple[str, str] | None = None
-        if self.spec.method == "limit" and in_band:
+        if in_band and (self.spec.method == "limit" or self.spec.target == "time"):
             stop = ("converged", "measured peak within the band")
         elif self.spec.method == "model" and self.spec.target == "slosh" \
                 and cost >= self._best_cost * 0.99:
@@ -208,9 +208,8 @@ class LearningLoop:
     def _learn(self, assessment: Assessment) -> None:
         """What a trial the loop carries on from adds to the correction's data."""
         self._best_cost = min(self._best_cost, assessment.cost)
-        if self.spec.method == "limit":
-            self._history.append((self._limit, assessment.peak))
-        else:
+        self._history.append((self._limit, assessment.peak))
+        if self.spec.method == "model":
             padded = np.concatenate([np.asarray(self.recipe.a),
                                      np.zeros(len(assessment.measured) - self.recipe.n_samples)])
             self._trials.append((padded, assessment.measured))
@@ -242,23 +241,43 @@ class LearningLoop:
     def _identify(self, index: int) -> tuple[Recipe, str]:
         """Fit the model's scalings to every trial so far, and re-plan on the fitted model."""
         fitted = identify(self.model, self._trials, self.recipe.dt)
-        problem = self.problem(self.spec.eta_max).model_copy(update={"model": fitted})
+        limit = self.spec.eta_max if self.spec.target == "slosh" else self._fitted_limit()
+        problem = self.problem(limit).model_copy(update={"model": fitted})
         try:
             recipe = plan(problem, name=f"{self.name}-{index + 1}")
         except PlanningError as exc:
             return self.recipe, f"kept the previous plan: the fitted model has none ({exc})"
+        self._limit = limit
         return recipe, (f"re-planned on the fitted model: frequency × "
                         f"{fitted.frequency_scale:.3f}, damping × {fitted.damping_scale:.3f}, "
                         f"gain × {fitted.gain_scale:.3f}")
+
+
+    def _fitted_limit(self) -> float:
+        """The limit (m) a time-optimal plan on the fitted model is made for: the band's middle
+        (a plan sits on its limit, and one fitted to the limit itself lands above it as often as
+        below), tightened by how far the last plan on a fitted model missed it. The fit is
+        linear, and a flask that hardens sloshes more at the limit than it does on average,
+        so measured peaks stay a few per cent above what the fitted model predicts."""
+        aim = (1.0 - self.spec.band / 2) * self.spec.eta_max
+        if len(self._history) < 2:  # only the first trial, planned on the model as it was
+            return aim
+        planned, peak = self._history[-1]
+        if peak <= 0:
+            return aim
+        low, high = (f * self.spec.eta_max for f in LIMIT_RANGE)
+        return float(np.clip(planned * aim / peak, low, high))
 
 
 def identify(model: MSDModel, trials: list[tuple[FloatArray, FloatArray]],
              dt: float) -> ScaledMSDModel:
     """The scalings of `model` (frequency, damping, gain, and a delay) that best explain the
     measured η of `trials` ((acc, eta) pairs, m/s² and m, NaN where unmeasured), by least
-    squares on the exact kernel; each factor stays within `FIT_RANGE`."""
-    acc = np.vstack([a for a, _ in trials])
-    eta = np.vstack([y for _, y in trials])
+    squares on the exact kernel; each factor stays within `FIT_RANGE`. Trials of different
+    lengths (a time-optimal loop changes its duration) are padded at rest, unmeasured."""
+    n = max(a.size for a, _ in trials)
+    acc = np.vstack([np.pad(a, (0, n - a.size)) for a, _ in trials])
+    eta = np.vstack([np.pad(y, (0, n - y.size), constant_values=np.nan) for _, y in trials])
     seen = np.isfinite(eta)
     low, high = np.log(FIT_RANGE[0]), np.log(FIT_RANGE[1])
 

@@ -77,6 +77,36 @@ def test_on_a_flask_that_sloshes_less_the_first_trial_may_already_be_in_the_band
     assert len(records) <= 4
 
 
+def test_the_time_loop_on_the_fitted_model_lands_in_the_band_on_a_linear_flask() -> None:
+    """`correction = "model"` for the time goal: each re-plan changes the duration, so the fit
+    takes trials of different lengths (it once failed on the third trial for that); on a flask
+    the scalings describe exactly, the fitted plan lands in the band and the loop stops there."""
+    linear = LiquidTruth(MODEL, SLOSHIER.model_copy(update={"hardening": 0.0,
+                                                             "crest_asymmetry": 0.0}))
+    loop = LearningLoop(LearnSpec(target="time", eta_max=0.005, trials=5, correction="model"),
+                        MODEL)
+    records = _run(loop, linear)
+    assert len({r.duration_s for r in records}) >= 2
+    assert records[-1].in_band and records[-1].action == "converged"
+    assert len(records) <= 3
+
+
+def test_the_time_loop_on_the_fitted_model_beats_the_models_own_calmest_motions() -> None:
+    """On the hardening sloshier flask the linear fit under-predicts the plan's peak by a few
+    per cent; the limit is tightened on the fitted model, and the loop lands in the band at a
+    duration shorter than any of the nominal model's min-peak motions can keep under 5 mm."""
+    truth = LiquidTruth(MODEL, SLOSHIER)
+    loop = LearningLoop(LearnSpec(target="time", eta_max=0.005, trials=5, correction="model"),
+                        MODEL)
+    records = _run(loop, truth)
+    later = records[1:4]
+    assert all(r.measured_peak_m <= 0.00525 for r in later)
+    final = records[-1]
+    assert final.in_band and final.action == "converged" and len(records) <= 4
+    assert final.planned_limit_m < 0.005  # tightened below the limit on the fitted model
+    assert final.duration_s < shortest_true_duration(truth)
+
+
 def test_the_slosh_loop_fits_the_error_and_cuts_the_measured_peak() -> None:
     truth = LiquidTruth(MODEL, SLOSHIER)
     spec = LearnSpec(target="slosh", duration=1.5, trials=4)
