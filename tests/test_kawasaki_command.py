@@ -183,6 +183,27 @@ async def test_heartbeat_keeps_a_healthy_link_alive(emulator: Emulator) -> None:
         await c.rtc_stop()
 
 
+async def test_a_heartbeat_cancelled_while_it_drops_the_link_still_ends(
+        client: CommandClient, monkeypatch: pytest.MonkeyPatch) -> None:
+    """close() cancels the heartbeat and waits for it; a cancellation that lands while a failed
+    ping is closing the link must end the task, or close() (and a daemon's stop) never returns."""
+    closing = asyncio.Event()
+
+    async def slow_close() -> None:
+        closing.set()
+        await asyncio.Event().wait()  # a peer that takes its time to close
+
+    assert client._writer is not None
+    monkeypatch.setattr(client._writer, "wait_closed", slow_close)
+    dropping = asyncio.create_task(client._drop())
+    await asyncio.wait_for(closing.wait(), 3.0)
+    dropping.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await asyncio.wait_for(dropping, 3.0)
+    async with asyncio.timeout(3.0):
+        await client.close()
+
+
 async def test_where_angles_are_radians(client: CommandClient) -> None:
     _, joints = await client.where()
     assert joints[2] == pytest.approx(math.radians(90), abs=1e-5)

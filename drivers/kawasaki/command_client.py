@@ -267,7 +267,10 @@ class CommandClient:
         writer, self._reader, self._writer = self._writer, None, None
         if writer is not None:
             writer.close()
-            with contextlib.suppress(OSError, asyncio.CancelledError):
+            # Only the peer's errors: a cancellation must reach the caller. Swallowed here, it
+            # left a heartbeat cancelled mid-drop looping on, and close(), which waits for it,
+            # never returned: a daemon that did not stop on SIGTERM.
+            with contextlib.suppress(OSError):
                 await writer.wait_closed()
 
     async def _beat(self) -> None:
