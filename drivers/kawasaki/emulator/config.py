@@ -35,10 +35,11 @@ class EmulatorConfig(BaseModel):
         default=40, ge=1, le=99,
         description="SCHED_FIFO priority of the tick thread (it stands in for a real-time"
                     " controller); None, or no CAP_SYS_NICE: normal scheduling")
-    # A loaded host blocks the tick thread (CPU, the GIL) for a few hundred ms now and then;
-    # the controller it stands for would have applied the samples that arrived meanwhile, so
-    # the cycle catches up. Restarting the clock drops those ticks and overflows the FIFO.
-    max_lag: float = Field(default=2.0, gt=0, le=10,
+    # A loaded host blocks the tick thread (CPU, the GIL) for a few hundred ms now and then,
+    # and a clean-clone CI run once saw 3.2 s; the controller it stands for would have applied
+    # the samples that arrived meanwhile, so the cycle catches up. Restarting the clock drops
+    # those ticks and overflows the FIFO.
+    max_lag: float = Field(default=5.0, gt=0, le=10,
                            description="behind its schedule by more than this (s), the controller"
                                        " restarts its clock instead of catching up")
     robot_name: str = Field(default="MC004N-A001", pattern=r"^[A-Z0-9-]{1,15}$",
