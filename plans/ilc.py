@@ -218,7 +218,7 @@ class LearningLoop:
 
     def _tighten(self, index: int) -> tuple[Recipe, str]:
         """Re-plan for the limit that should make the last measured peak the band's middle."""
-        aim = (1.0 - self.spec.band / 2) * self.spec.eta_max
+        aim = self._aim
         peak = self._history[-1][1]
         limit = self._limit * aim / peak if peak > 0 else self._limit * LIMIT_RANGE[1]
         if len(self._history) >= 2:
@@ -252,6 +252,10 @@ class LearningLoop:
                         f"{fitted.frequency_scale:.3f}, damping × {fitted.damping_scale:.3f}, "
                         f"gain × {fitted.gain_scale:.3f}")
 
+    @property
+    def _aim(self) -> float:
+        """The measured peak (m) a time loop steers for: the band's middle."""
+        return (1.0 - self.spec.band / 2) * self.spec.eta_max
 
     def _fitted_limit(self) -> float:
         """The limit (m) a time-optimal plan on the fitted model is made for: the band's middle
@@ -259,7 +263,7 @@ class LearningLoop:
         below), tightened by how far the last plan on a fitted model missed it. The fit is
         linear, and a flask that hardens sloshes more at the limit than it does on average,
         so measured peaks stay a few per cent above what the fitted model predicts."""
-        aim = (1.0 - self.spec.band / 2) * self.spec.eta_max
+        aim = self._aim
         if len(self._history) < 2:  # only the first trial, planned on the model as it was
             return aim
         planned, peak = self._history[-1]
