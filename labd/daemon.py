@@ -261,15 +261,13 @@ async def _cancel(tasks: list[asyncio.Task[Any]]) -> list[tuple[str, Exception]]
     """Cancel `tasks` and wait for them; returns those that had failed, by name."""
     for task in tasks:
         task.cancel()
-    failures: list[tuple[str, Exception]] = []
-    for task in tasks:
-        try:
-            await task
-        except asyncio.CancelledError:
-            pass
-        except Exception as exc:
-            failures.append((task.get_name(), exc))
-    return failures
+    if not tasks:
+        return []
+    # wait() leaves a cancellation of the caller itself to propagate, where awaiting each task
+    # and catching CancelledError could not tell it from the task's own.
+    await asyncio.wait(tasks)
+    return [(task.get_name(), error) for task in tasks
+            if not task.cancelled() and isinstance(error := task.exception(), Exception)]
 
 
 def main(settings: Settings) -> int:

@@ -204,6 +204,33 @@ async def test_a_heartbeat_cancelled_while_it_drops_the_link_still_ends(
         await client.close()
 
 
+async def test_a_cancelled_close_is_cancelled_while_the_heartbeat_winds_down(
+        client: CommandClient, monkeypatch: pytest.MonkeyPatch) -> None:
+    """close() waits for the cancelled heartbeat; a cancellation of close() itself reaches its
+    caller rather than being taken for the heartbeat's own."""
+    pinging, winding_down, released = asyncio.Event(), asyncio.Event(), asyncio.Event()
+
+    async def slow_ping() -> None:
+        pinging.set()
+        try:
+            await asyncio.Event().wait()
+        except asyncio.CancelledError:
+            winding_down.set()
+            await released.wait()
+            raise
+
+    monkeypatch.setattr(client, "ping", slow_ping)
+    await asyncio.wait_for(pinging.wait(), 3.0)
+    closing = asyncio.create_task(client.close())
+    await asyncio.wait_for(winding_down.wait(), 3.0)
+    closing.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await asyncio.wait_for(closing, 3.0)
+    released.set()
+    async with asyncio.timeout(3.0):
+        await client.close()
+
+
 async def test_where_angles_are_radians(client: CommandClient) -> None:
     _, joints = await client.where()
     assert joints[2] == pytest.approx(math.radians(90), abs=1e-5)

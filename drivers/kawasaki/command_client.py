@@ -144,8 +144,9 @@ class CommandClient:
     async def close(self) -> None:
         if self._heartbeat is not None:
             self._heartbeat.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._heartbeat
+            # wait(), not await: awaiting the cancelled task raises CancelledError, and
+            # suppressing that would also swallow a cancellation of close() itself.
+            await asyncio.wait([self._heartbeat])
             self._heartbeat = None
         await self._drop()
 
