@@ -25,6 +25,7 @@ position samples online, as the servo reports them, and answers η at any later 
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 from collections import deque
@@ -142,6 +143,10 @@ def delayed(acc: FloatArray, dt: float, delay_s: float) -> FloatArray:
     return shifted.reshape(acc.shape)
 
 
+def _time_of(estimate: tuple[int, float]) -> int:
+    return estimate[0]
+
+
 class LiquidTwin:
     """The truth model following the flask's measured position online.
 
@@ -222,10 +227,12 @@ class LiquidTwin:
             return 0.0
         if target >= acc[-1][0]:
             return acc[-1][1]
-        for (t0, a0), (t1, a1) in zip(acc, list(acc)[1:], strict=False):
-            if t0 <= target <= t1:
-                return a0 + (a1 - a0) * (target - t0) / (t1 - t0)
-        return acc[-1][1]
+        # A search, not a scan: with the camera off (a reposition) the estimates pile up, and
+        # the first frame after it integrates them all while holding the lock that the
+        # emulator's tick thread needs for every sample.
+        after = bisect.bisect_right(acc, target, key=_time_of)
+        (t0, a0), (t1, a1) = acc[after - 1], acc[after]
+        return a0 + (a1 - a0) * (target - t0) / (t1 - t0)
 
     def _integrate(self, state: FloatArray, start_ns: int, end_ns: int) -> FloatArray:
         t, a_prev = start_ns, self._acc_at(start_ns)
