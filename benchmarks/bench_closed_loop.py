@@ -31,6 +31,7 @@ wait per trial including the damping decision and move, trials per hour, |η| at
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 import time
@@ -481,10 +482,17 @@ def _single(name: str, recipe: Recipe) -> dict:
             "policy": {"settle": STILL}}
 
 
+DAEMON_CASES = ("learned", "time-limit", "time-model", "slosh")
+"""The cases `through_the_daemon` runs: the learned models' plans, the time loop with each
+correction, the slosh loop."""
+
+
 def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
-                       models: dict) -> None:
+                       models: dict, cases: tuple[str, ...] = DAEMON_CASES,
+                       repeat: int = 1) -> None:
     """The must-show cases on the simulated daemon: the twin's liquid behind the emulated
-    controller, the synthetic camera and the vision pipeline measuring η."""
+    controller, the synthetic camera and the vision pipeline measuring η. Each learning case
+    runs `repeat` times, as separate campaigns of one daemon (each its own loop)."""
     from plans.ocp.learned import plan_on_learned
 
     problem = OCPProblem(goal="time", distance=0.6, eta_max=ETA_MAX)
@@ -492,7 +500,7 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
     from plans.ocp.errors import PlanningError
 
     learned: dict[str, Recipe | str] = {}
-    for arch, model in models.items():
+    for arch, model in (models.items() if "learned" in cases else ()):
         try:
             learned[arch] = plan_on_learned(problem, model).recipe
         except PlanningError as exc:  # reported, not hidden: the other cases still run
@@ -510,30 +518,45 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
             line = daemon.run(_single(f"on-{arch}", recipe))[-1]
             print(f"    on {arch:9s}:   {line['duration_s']:.3f} s, measured peak "
                   f"{line['peak_eta_measured_m'] * 1e3:.2f} mm ({line['state']})")
-        for correction in ("limit", "model"):  # the tightened limit, then the fitted model
-            lines = daemon.run(_learn(f"learn-time-{correction}", target="time",
-                                      eta_max=ETA_MAX, trials=5, correction=correction))
-            runs = [line for line in lines if line["learn_iteration"] is not None]
-            first = runs[0]
-            if correction == "limit":
-                print(f"    analytic:       {first['duration_s']:.3f} s, measured peak "
-                      f"{first['peak_eta_measured_m'] * 1e3:.2f} mm (the loop's first trial)")
-            trail = ", ".join(f"{r['duration_s']:.3f} s/{r['peak_eta_measured_m'] * 1e3:.2f} "
-                              f"mm (plant {daemon.plant_peak(truth, r) * 1e3:.2f})"
-                              for r in runs)
-            final = runs[-1]
-            print(f"    learning, correction {correction} (measured, and the plant's true peak "
-                  f"offline): {len(runs)} trials [{trail}] -> {final['learn_action']}; "
-                  f"final {final['duration_s'] / bound:.3f}x the servo-aware bound "
-                  f"({final['duration_s'] / tailored:.3f}x the tailored one); later trials "
-                  f"max {max((r['peak_eta_measured_m'] for r in runs[1:]), default=0) * 1e3:.2f}"
-                  " mm")
-        daemon.run(_learn("learn-slosh", target="slosh", duration=1.5, eta_max=ETA_MAX,
-                          trials=4))
-        residuals = daemon.residuals("learn-slosh")
-        print(f"    slosh at 1.5 s: analytic residual {residuals[0] * 1e3:.2f} mm (first trial); "
-              f"per trial {', '.join(f'{r * 1e3:.2f}' for r in residuals)} mm; after learning "
-              f"{residuals[-1] * 1e3:.2f} mm ({len(residuals)} trials)")
+        for run in range(1, repeat + 1):
+            for correction in ("limit", "model"):  # the tightened limit, then the fitted model
+                if f"time-{correction}" in cases:
+                    _time_loop(daemon, truth, f"learn-time-{correction}-{run}", correction,
+                               bound, tailored)
+            if "slosh" in cases:
+                _slosh_loop(daemon, f"learn-slosh-{run}")
+
+
+def _time_loop(daemon: SimulatedDaemon, truth: LiquidTruth, campaign: str, correction: str,
+               bound: float, tailored: float) -> None:
+    """One time-optimal learning campaign with `correction`, and its figures against the
+    servo-aware and the tailored bounds."""
+    lines = daemon.run(_learn(campaign, target="time", eta_max=ETA_MAX, trials=5,
+                              correction=correction))
+    runs = [line for line in lines if line["learn_iteration"] is not None]
+    trail = ", ".join(f"{r['duration_s']:.3f} s/{r['peak_eta_measured_m'] * 1e3:.2f} "
+                      f"mm (plant {daemon.plant_peak(truth, r) * 1e3:.2f})" for r in runs)
+    final = runs[-1]
+    later = [r["peak_eta_measured_m"] for r in runs[1:]]
+    in_band = [0.95 * ETA_MAX <= peak <= ETA_MAX for peak in later[:3]]
+    met = (any(in_band) and max(later, default=0.0) <= 1.05 * ETA_MAX
+           and final["duration_s"] <= 1.03 * tailored)
+    print(f"    {campaign} (measured, and the plant's true peak offline): {len(runs)} trials "
+          f"[{trail}] -> {final['learn_action']}; final {final['duration_s'] / bound:.3f}x the "
+          f"servo-aware bound ({final['duration_s'] / tailored:.3f}x the tailored one); later "
+          f"trials max {max(later, default=0) * 1e3:.2f} mm; targets "
+          f"{'met' if met else 'MISSED'}")
+
+
+def _slosh_loop(daemon: SimulatedDaemon, campaign: str) -> None:
+    """One slosh-minimising learning campaign at 1.5 s: its first trial is the analytic plan."""
+    daemon.run(_learn(campaign, target="slosh", duration=1.5, eta_max=ETA_MAX, trials=4))
+    residuals = daemon.residuals(campaign)
+    best = min(residuals[1:], default=math.nan)
+    print(f"    {campaign} at 1.5 s: analytic residual {residuals[0] * 1e3:.2f} mm (first "
+          f"trial); per trial {', '.join(f'{r * 1e3:.2f}' for r in residuals)} mm; after "
+          f"learning {residuals[-1] * 1e3:.2f} mm, best {best * 1e3:.2f} mm"
+          f" ({len(residuals)} trials)")
 
 
 def _settle_figures(lines: list[dict]) -> str:
@@ -608,11 +631,19 @@ def main() -> int:
     parser.add_argument("--daemon", choices=["yes", "no", "only"], default="yes",
                         help="also run the must-show cases through the simulated daemon")
     parser.add_argument("--twin", choices=["both", *TWINS], default="both")
+    parser.add_argument("--cases", default=",".join(DAEMON_CASES),
+                        help="the daemon's cases, comma-separated, from "
+                             f"{','.join(DAEMON_CASES)} (default all)")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="run each daemon learning case this many times")
     parser.add_argument("--no-settling", action="store_true",
                         help="skip the settling campaigns through the daemon")
     parser.add_argument("--only-settling", action="store_true",
                         help="active settling alone (offline; with --daemon, then the daemon's)")
     args = parser.parse_args()
+    cases = tuple(args.cases.split(","))
+    if unknown := set(cases) - set(DAEMON_CASES):
+        parser.error(f"--cases: unknown {sorted(unknown)}; choose from {DAEMON_CASES}")
     print("bench_closed_loop: the plant is the twin's truth offline, then the simulated daemon "
           "(--daemon); the machine is shared and loaded, so times are indicative")
     for name, config in TWINS.items():
@@ -636,7 +667,7 @@ def main() -> int:
             if args.daemon != "only":
                 time_optimal(name, truth, models)
             if args.daemon != "no":
-                through_the_daemon(name, config, truth, models)
+                through_the_daemon(name, config, truth, models, cases, args.repeat)
         if args.daemon != "only":
             slosh(name, truth)
             settling(name, truth, args.trials)

@@ -53,6 +53,10 @@ FIT_RANGE = (0.5, 2.0)
 MAX_DELAY_S = 0.1
 """The longest delay (s) the fit may find."""
 
+MAX_CREST = 0.5
+"""The fitted crest term stays within ± this over the tank's fill height (1/m): at most 50 %
+higher crests than the model's at an η of the fill height (the twin's is 10 %)."""
+
 
 @dataclass(frozen=True)
 class IterationRecord:
@@ -240,50 +244,78 @@ class LearningLoop:
 
     def _identify(self, index: int) -> tuple[Recipe, str]:
         """Fit the model's scalings to every trial so far, and re-plan on the fitted model."""
-        fitted = identify(self.model, self._trials, self.recipe.dt)
-        limit = self.spec.eta_max if self.spec.target == "slosh" else self._fitted_limit()
-        problem = self.problem(limit).model_copy(update={"model": fitted})
+        fit = identify(self.model, self._trials, self.recipe.dt)
+        limit = fit.limit_for(self.spec.eta_max) if self.spec.target == "slosh" \
+            else self._fitted_limit(fit)
+        problem = self.problem(limit).model_copy(update={"model": fit.model})
         try:
             recipe = plan(problem, name=f"{self.name}-{index + 1}")
         except PlanningError as exc:
             return self.recipe, f"kept the previous plan: the fitted model has none ({exc})"
         self._limit = limit
+        fitted = fit.model
         return recipe, (f"re-planned on the fitted model: frequency × "
                         f"{fitted.frequency_scale:.3f}, damping × {fitted.damping_scale:.3f}, "
-                        f"gain × {fitted.gain_scale:.3f}")
+                        f"gain × {fitted.gain_scale:.3f}, crest "
+                        f"{fit.crest_per_m * fitted.tank.fill_height:+.3f}/h")
 
     @property
     def _aim(self) -> float:
         """The measured peak (m) a time loop steers for: the band's middle."""
         return (1.0 - self.spec.band / 2) * self.spec.eta_max
 
-    def _fitted_limit(self) -> float:
-        """The limit (m) a time-optimal plan on the fitted model is made for: the band's middle
-        (a plan sits on its limit, and one fitted to the limit itself lands above it as often as
-        below), tightened by how far the last plan on a fitted model missed it. The fit is
-        linear, and a flask that hardens sloshes more at the limit than it does on average,
-        so measured peaks stay a few per cent above what the fitted model predicts."""
-        aim = self._aim
-        if len(self._history) < 2:  # only the first trial, planned on the model as it was
-            return aim
-        planned, peak = self._history[-1]
-        if peak <= 0:
-            return aim
+    def _fitted_limit(self, fit: FlaskFit) -> float:
+        """The limit (m) a time-optimal plan on the fitted model is made for: the one whose
+        fitted crest (or trough) is the band's middle (a plan sits on its limit, and one fitted
+        to the limit itself lands above it as often as below), tightened by how far the last
+        plan on a fitted model missed it (the fit is still linear in the motion, and a flask
+        that hardens sloshes at the limit a little differently than on average)."""
+        target = self._aim
+        if len(self._history) >= 2 and self._history[-1][1] > 0:
+            # The last trial ran a plan on a fitted model (the first ran the nominal one).
+            planned, peak = self._history[-1]
+            target = fit.peak_for(planned) * self._aim / peak
         low, high = (f * self.spec.eta_max for f in LIMIT_RANGE)
-        return float(np.clip(planned * aim / peak, low, high))
+        return float(np.clip(fit.limit_for(target), low, high))
+
+
+@dataclass(frozen=True)
+class FlaskFit:
+    """What `identify` found: the scaled model, and `crest_per_m` (1/m), the measured η's
+    departure from it that grows with the square, η ≈ η_model + crest_per_m·η_model² (crests
+    that rise higher than troughs sink: positive)."""
+
+    model: ScaledMSDModel
+    crest_per_m: float
+
+    def peak_for(self, limit: float) -> float:
+        """The larger of crest and trough (m) where the model's η reaches ±`limit` (m)."""
+        return limit + abs(self.crest_per_m) * limit**2
+
+    def limit_for(self, peak: float) -> float:
+        """The model's limit (m) whose larger extreme is `peak` (m): `peak_for` inverted."""
+        # The root of L + c·L² = peak, in the form that stays exact as c goes to zero.
+        return 2.0 * peak / (1.0 + math.sqrt(1.0 + 4.0 * abs(self.crest_per_m) * peak))
 
 
 def identify(model: MSDModel, trials: list[tuple[FloatArray, FloatArray]],
-             dt: float) -> ScaledMSDModel:
-    """The scalings of `model` (frequency, damping, gain, and a delay) that best explain the
-    measured η of `trials` ((acc, eta) pairs, m/s² and m, NaN where unmeasured), by least
-    squares on the exact kernel; each factor stays within `FIT_RANGE`. Trials of different
-    lengths (a time-optimal loop changes its duration) are padded at rest, unmeasured."""
+             dt: float) -> FlaskFit:
+    """The scalings of `model` (frequency, damping, gain, and a delay) and the crest term that
+    best explain the measured η of `trials` ((acc, eta) pairs, m/s² and m, NaN where
+    unmeasured), by least squares on the exact kernel; each factor stays within `FIT_RANGE`, the
+    crest term within ±`MAX_CREST` / fill height. Trials of different lengths (a time-optimal
+    loop changes its duration) are padded at rest, unmeasured.
+
+    The crest term is fitted because a linear fit splits the difference between crests and
+    troughs: on the twin each crest of a 5 mm slosh measures 2–5 % above it and each trough as
+    much below, and a time-optimal plan, which touches its limit on both, then measures its
+    crests above the limit by that much."""
     n = max(a.size for a, _ in trials)
     acc = np.vstack([np.pad(a, (0, n - a.size)) for a, _ in trials])
     eta = np.vstack([np.pad(y, (0, n - y.size), constant_values=np.nan) for _, y in trials])
     seen = np.isfinite(eta)
     low, high = np.log(FIT_RANGE[0]), np.log(FIT_RANGE[1])
+    crest = MAX_CREST / model.tank.fill_height
 
     def scalings(x: FloatArray) -> Scalings:
         one = np.ones(len(trials))
@@ -292,14 +324,16 @@ def identify(model: MSDModel, trials: list[tuple[FloatArray, FloatArray]],
 
     def residual(x: FloatArray) -> FloatArray:
         predicted = simulate_scaled(model, acc, scalings(x), dt, np)
+        predicted = predicted + x[4] * predicted**2
         return (predicted - np.where(seen, eta, 0.0))[seen] / 1e-3
 
     # Start off the delay's bound (from exactly on it the trust-region method does not move) and
     # tell it each variable's natural scale.
-    fit = least_squares(residual, np.array([0.0, 0.0, 0.0, 0.1 * MAX_DELAY_S]),
-                        bounds=([low, low, low, 0.0], [high, high, high, MAX_DELAY_S]),
-                        x_scale=[0.1, 0.3, 0.1, 0.1 * MAX_DELAY_S])
-    return ScaledMSDModel.from_scalings(model, scalings(fit.x))
+    fit = least_squares(residual, np.array([0.0, 0.0, 0.0, 0.1 * MAX_DELAY_S, 0.0]),
+                        bounds=([low, low, low, 0.0, -crest], [high, high, high, MAX_DELAY_S,
+                                                               crest]),
+                        x_scale=[0.1, 0.3, 0.1, 0.1 * MAX_DELAY_S, 0.1 * crest])
+    return FlaskFit(ScaledMSDModel.from_scalings(model, scalings(fit.x)), float(fit.x[4]))
 
 
 def _as_window(eta: ArrayLike, n_window: int) -> FloatArray:

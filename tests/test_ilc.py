@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
-from plans.ilc import LearningLoop, LearnSpec, identify
+from plans.ilc import FlaskFit, LearningLoop, LearnSpec, identify
 from plans.models import EXAMPLE_TANK, MSDModel
+from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem
 from plans.ocp.feasibility import min_peak, prediction_for
 from plans.ocp.prediction import hit_endpoints
@@ -117,17 +118,30 @@ def test_the_slosh_loop_fits_the_error_and_cuts_the_measured_peak() -> None:
     assert "fitted model" in records[0].action
 
 
-def test_the_fit_recovers_a_linear_twins_departures_from_the_model() -> None:
+@pytest.mark.parametrize("crest", [0.0, 0.1])
+def test_the_fit_recovers_a_non_hardening_twins_departures_from_the_model(crest: float) -> None:
+    """Without hardening the twin is the scaled model, its η bent by γ·η²/h: the fit finds the
+    scalings and the crest term γ/h (and none where the crests are symmetric)."""
     config = LiquidTruthConfig(gain_scale=1.2, frequency_scale=0.95, damping_scale=0.55,
-                               delay_s=0.03, hardening=0.0, crest_asymmetry=0.0)
+                               delay_s=0.03, hardening=0.0, crest_asymmetry=crest)
     truth = LiquidTruth(MODEL, config)
     loop = LearningLoop(LearnSpec(target="slosh", duration=1.5), MODEL)
     recipe = loop.first_plan()
     padded = np.concatenate([np.asarray(recipe.a), np.zeros(250)])
-    fitted = identify(MODEL, [(padded, truth.simulate(padded, DT))], DT)
-    assert fitted.gain_scale == pytest.approx(1.2, rel=0.01)
-    assert fitted.frequency_scale == pytest.approx(0.95, rel=0.01)
-    assert fitted.damping_scale == pytest.approx(0.55, rel=0.1)
+    fit = identify(MODEL, [(padded, truth.simulate(padded, DT))], DT)
+    assert fit.model.gain_scale == pytest.approx(1.2, rel=0.01)
+    assert fit.model.frequency_scale == pytest.approx(0.95, rel=0.01)
+    assert fit.model.damping_scale == pytest.approx(0.55, rel=0.1)
+    h = MODEL.tank.fill_height
+    assert fit.crest_per_m * h == pytest.approx(crest, abs=0.005)
+
+
+@given(limit=st.floats(min_value=1e-4, max_value=0.05),
+       crest=st.floats(min_value=-30.0, max_value=30.0))
+def test_the_crest_aware_limit_inverts_the_crest_aware_peak(limit: float, crest: float) -> None:
+    fit = FlaskFit(ScaledMSDModel(tank=EXAMPLE_TANK), crest)
+    assert fit.peak_for(limit) == pytest.approx(limit + abs(crest) * limit**2)
+    assert fit.limit_for(fit.peak_for(limit)) == pytest.approx(limit, rel=1e-9)
 
 
 def test_bad_learning_input_is_refused() -> None:
