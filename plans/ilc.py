@@ -6,18 +6,20 @@ runs the campaign option `learn = { target = "time", eta_max = 0.005, trials = 5
 trial is planned on the model it has; after each trial the measured η updates a correction for
 that motion, and the next trial is re-planned with it. Two corrections:
 
-- **tightened limit** (target "time"): the measured peak is close to proportional to the limit
-  the plan was made for, so the next plan's limit is found by a secant step on (planned limit,
-  measured peak) towards the middle of the accepted band (a ratio step from the first trial).
-  The duration follows: a flask that sloshes more gets a longer move, one that sloshes less a
-  shorter one. The loop stops when the measured peak is in [(1 − band)·eta_max, eta_max].
-- **error model** (target "slosh", fixed duration; or time with `correction = "model"`): the
-  scalings of the model's frequency, damping and gain, and a delay, that minimise the
+- **error model** (the default): the scalings of the model's frequency, damping and gain, a
+  delay, and a crest term (crests that rise higher than troughs sink) that minimise the
   measured-minus-predicted error over every trial so far (least squares on the exact kernel,
-  `plans.models.kernel`), and the next motion is planned on the fitted model. A non-parametric
-  error series e(t) added to the prediction (classic ILC) was tried first and does not converge
-  here: the twin's delay and frequency shift make e depend on the motion itself. It stops when
-  the measured cost stops falling.
+  `plans.models.kernel`), and the next motion is planned on the fitted model. For the time goal
+  it is planned for the limit whose fitted crest is the band's middle, tightened by how far the
+  last fitted plan missed it; it stops when the measured peak is in [(1 − band)·eta_max,
+  eta_max]. For slosh at a fixed duration it stops when the measured cost stops falling. A
+  non-parametric error series e(t) added to the prediction (classic ILC) was tried first and
+  does not converge here: the twin's delay and frequency shift make e depend on the motion.
+- **tightened limit** (target "time", `correction = "limit"`): the measured peak is close to
+  proportional to the limit the plan was made for, so the next plan's limit is found by a
+  secant step on (planned limit, measured peak) towards the middle of the accepted band (a
+  ratio step from the first trial). Its plans stay the nominal model's motions, which on a
+  flask unlike the model are not the shortest calm ones.
 
 Every plan goes through the convex planners and `to_recipe`, so every motion limit holds however
 large or noisy the measured error is; a correction that leaves no feasible motion keeps the

@@ -1,6 +1,6 @@
-"""Learning across trials on the twin's liquid truth (the planner never sees it): the tightened
-limit for the time goal, the fitted error model for slosh, and limits that hold whatever the
-measurement says (hypothesis)."""
+"""Learning across trials on the twin's liquid truth (the planner never sees it): the fitted
+error model (the default) and the tightened limit for the time goal, the fitted model for slosh,
+and limits that hold whatever the measurement says (hypothesis)."""
 
 from __future__ import annotations
 
@@ -58,9 +58,12 @@ def shortest_true_duration(truth: LiquidTruth, eta_max: float = 0.005) -> float:
     return high * DT
 
 
-def test_the_time_loop_on_a_sloshier_flask_lands_in_the_band_near_the_true_optimum() -> None:
+def test_the_tightened_limit_on_a_sloshier_flask_lands_in_the_band_near_its_bound() -> None:
+    """`correction = "limit"`: the plans stay the nominal model's motions, so the bound it is
+    held to is the bisection over those."""
     truth = LiquidTruth(MODEL, SLOSHIER)
-    records = _run(LearningLoop(LearnSpec(target="time", eta_max=0.005, trials=5), MODEL), truth)
+    spec = LearnSpec(target="time", eta_max=0.005, trials=5, correction="limit")
+    records = _run(LearningLoop(spec, MODEL), truth)
     first, later = records[0], records[1:4]
     assert first.measured_peak_m > 0.005  # planned on the model it has: it under-predicts
     assert first.duration_s == pytest.approx(1.272)
@@ -72,8 +75,17 @@ def test_the_time_loop_on_a_sloshier_flask_lands_in_the_band_near_the_true_optim
     assert abs(final.duration_s - bound) <= 0.03 * bound
 
 
-def test_on_a_flask_that_sloshes_less_the_first_trial_may_already_be_in_the_band() -> None:
-    records = _run(LearningLoop(LearnSpec(target="time"), MODEL), LiquidTruth(MODEL))
+def test_the_fitted_model_is_the_default_correction_for_both_goals() -> None:
+    assert LearnSpec(target="time").method == "model"
+    assert LearnSpec(target="slosh", duration=1.5).method == "model"
+    assert LearnSpec(target="time", correction="limit").method == "limit"
+
+
+@pytest.mark.parametrize("correction", ["limit", "model"])
+def test_on_a_flask_that_sloshes_less_the_first_trial_may_already_be_in_the_band(
+        correction: str) -> None:
+    spec = LearnSpec(target="time", correction=correction)
+    records = _run(LearningLoop(spec, MODEL), LiquidTruth(MODEL))
     assert records[-1].in_band and records[-1].measured_peak_m <= 0.005
     assert len(records) <= 4
 
@@ -93,13 +105,14 @@ def test_the_time_loop_on_the_fitted_model_lands_in_the_band_on_a_linear_flask()
 
 
 def test_the_time_loop_on_the_fitted_model_beats_the_models_own_calmest_motions() -> None:
-    """On the hardening sloshier flask the linear fit under-predicts the plan's peak by a few
+    """On the hardening sloshier flask the fitted model under-predicts the plan's peak by a few
     per cent; the limit is tightened on the fitted model, and the loop lands in the band at a
-    duration shorter than any of the nominal model's min-peak motions can keep under 5 mm."""
+    duration shorter than any of the nominal model's min-peak motions can keep under 5 mm. The
+    first fitted plan is made for the limit whose fitted crest is the band's middle: planned
+    for the band's middle itself, it measured 5.11 mm here (crests 2–5 % above a linear fit)."""
     truth = LiquidTruth(MODEL, SLOSHIER)
-    loop = LearningLoop(LearnSpec(target="time", eta_max=0.005, trials=5, correction="model"),
-                        MODEL)
-    records = _run(loop, truth)
+    records = _run(LearningLoop(LearnSpec(target="time", eta_max=0.005, trials=5), MODEL), truth)
+    assert records[1].measured_peak_m <= 0.00505
     later = records[1:4]
     assert all(r.measured_peak_m <= 0.00525 for r in later)
     final = records[-1]
@@ -178,14 +191,16 @@ measurements = st.tuples(
 )
 
 
-@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(target=st.sampled_from(["time", "slosh"]), trials=st.lists(measurements, min_size=1,
-                                                                    max_size=2))
-def test_the_loop_never_plans_outside_the_limits(target: str, trials: list) -> None:
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(goal=st.sampled_from([("time", "model"), ("time", "limit"), ("slosh", "model")]),
+       trials=st.lists(measurements, min_size=1, max_size=2))
+def test_the_loop_never_plans_outside_the_limits(goal: tuple[str, str], trials: list) -> None:
     """However large, noisy, inverted or gappy the measured η, every recipe the loop hands out
-    keeps every motion limit."""
+    keeps every motion limit, with either correction."""
     limits = Limits()
-    spec = LearnSpec(target=target, duration=1.5 if target == "slosh" else None, trials=5)
+    target, correction = goal
+    spec = LearnSpec(target=target, duration=1.5 if target == "slosh" else None, trials=5,
+                     correction=correction)
     loop = LearningLoop(spec, MODEL, limits)
     recipe = loop.first_plan()
     _within_limits(recipe, limits)
