@@ -31,7 +31,6 @@ wait per trial including the damping decision and move, trials per hour, |η| at
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
@@ -463,13 +462,20 @@ class SimulatedDaemon:
 
     def residuals(self, campaign: str) -> list[float]:
         """A learning campaign's measured residual |η| after the motion (m), per iteration."""
+        return self._iterations(campaign, "measured_residual_m")
+
+    def costs(self, campaign: str) -> list[float]:
+        """A learning campaign's measured cost J (s), per iteration."""
+        return self._iterations(campaign, "measured_cost")
+
+    def _iterations(self, campaign: str, column: str) -> list[float]:
         import sqlite3
 
         path = self.folder / "state" / "labd.db"
         with sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True) as conn:
-            rows = conn.execute("SELECT l.measured_residual_m FROM learn_iterations l JOIN "
-                                "campaigns c ON c.id = l.campaign_id WHERE c.name = ? ORDER BY "
-                                "l.iteration", (campaign,)).fetchall()
+            rows = conn.execute(f"SELECT l.{column} FROM learn_iterations l JOIN campaigns c ON "
+                                "c.id = l.campaign_id WHERE c.name = ? ORDER BY l.iteration",
+                                (campaign,)).fetchall()
         return [row[0] for row in rows]
 
 
@@ -482,9 +488,14 @@ def _single(name: str, recipe: Recipe) -> dict:
             "policy": {"settle": STILL}}
 
 
-DAEMON_CASES = ("learned", "time-limit", "time-model", "slosh")
+DAEMON_CASES = ("learned", "time-limit", "time-model", "slosh", "slosh-loose")
 """The cases `through_the_daemon` runs: the learned models' plans, the time loop with each
-correction, the slosh loop."""
+correction, the slosh loop at η ≤ 5 mm and at the looser `LOOSE_ETA_MAX`."""
+
+LOOSE_ETA_MAX = 0.008
+"""A slosh loop's limit (m) that no plan at 1.5 s reaches on either twin (the analytic plan
+measures 7.4 mm on the sloshier one): there the loop's residual is the cost's alone to set. At
+5 mm the limit binds on the sloshier twin, whose shortest calm duration is 1.46–1.48 s."""
 
 
 def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
@@ -523,8 +534,9 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
                 if f"time-{correction}" in cases:
                     _time_loop(daemon, truth, f"learn-time-{correction}-{run}", correction,
                                bound, tailored)
-            if "slosh" in cases:
-                _slosh_loop(daemon, f"learn-slosh-{run}")
+            for case, eta_max in (("slosh", ETA_MAX), ("slosh-loose", LOOSE_ETA_MAX)):
+                if case in cases:
+                    _slosh_loop(daemon, f"learn-{case}-{run}", eta_max)
 
 
 def _time_loop(daemon: SimulatedDaemon, truth: LiquidTruth, campaign: str, correction: str,
@@ -550,15 +562,19 @@ def _time_loop(daemon: SimulatedDaemon, truth: LiquidTruth, campaign: str, corre
           f"{'met' if met else 'MISSED'}")
 
 
-def _slosh_loop(daemon: SimulatedDaemon, campaign: str) -> None:
-    """One slosh-minimising learning campaign at 1.5 s: its first trial is the analytic plan."""
-    daemon.run(_learn(campaign, target="slosh", duration=1.5, eta_max=ETA_MAX, trials=4))
+def _slosh_loop(daemon: SimulatedDaemon, campaign: str, eta_max: float) -> None:
+    """One slosh-minimising learning campaign at 1.5 s for `eta_max` (m): its first trial is the
+    analytic plan; per trial the measured peak, residual after the motion, and cost J."""
+    lines = daemon.run(_learn(campaign, target="slosh", duration=1.5, eta_max=eta_max,
+                              trials=5))
+    runs = [line for line in lines if line["learn_iteration"] is not None]
     residuals = daemon.residuals(campaign)
-    best = min(residuals[1:], default=math.nan)
-    print(f"    {campaign} at 1.5 s: analytic residual {residuals[0] * 1e3:.2f} mm (first "
-          f"trial); per trial {', '.join(f'{r * 1e3:.2f}' for r in residuals)} mm; after "
-          f"learning {residuals[-1] * 1e3:.2f} mm, best {best * 1e3:.2f} mm"
-          f" ({len(residuals)} trials)")
+    costs = daemon.costs(campaign)
+    trail = " -> ".join(f"{r['peak_eta_measured_m'] * 1e3:.2f}/{res * 1e3:.2f} mm/{j:.3f}"
+                        for r, res, j in zip(runs, residuals, costs, strict=True))
+    print(f"    {campaign}, 1.5 s, η ≤ {eta_max * 1e3:.0f} mm, per trial peak/residual/J (s): "
+          f"{trail} -> {runs[-1]['learn_action']}; residual analytic {residuals[0] * 1e3:.2f} "
+          f"mm, after learning {residuals[-1] * 1e3:.2f} mm")
 
 
 def _settle_figures(lines: list[dict]) -> str:

@@ -155,13 +155,13 @@ class LearningLoop:
         measured = _as_window(measured_eta, n_window)
         peak = float(np.nanmax(np.abs(measured))) if peak_m is None else float(peak_m)
         residual = float(np.nanmax(np.abs(measured[recipe.n_samples:]), initial=0.0))
-        cost = _measured_cost(self.problem(self.spec.eta_max), measured)
+        cost = measured_cost(self.problem(self.spec.eta_max), measured)
         low = (1.0 - self.spec.band) * self.spec.eta_max
         in_band = low <= peak <= self.spec.eta_max
         stop: tuple[str, str] | None = None
         if in_band and (self.spec.method == "limit" or self.spec.target == "time"):
             stop = ("converged", "measured peak within the band")
-        elif self.spec.method == "model" and self.spec.target == "slosh" \
+        elif self.spec.target == "slosh" and peak <= self.spec.eta_max \
                 and cost >= self._best_cost * 0.99:
             stop = ("converged", "the measured cost stopped falling")
         elif len(self.records) + 1 >= self.spec.trials:
@@ -212,8 +212,11 @@ class LearningLoop:
         return record
 
     def _learn(self, assessment: Assessment) -> None:
-        """What a trial the loop carries on from adds to the correction's data."""
-        self._best_cost = min(self._best_cost, assessment.cost)
+        """What a trial the loop carries on from adds to the correction's data. Only a trial
+        within the limit can be the slosh loop's best: one above it (the nominal plan on a
+        flask that sloshes more) bought its low cost by breaking the limit."""
+        if assessment.peak <= self.spec.eta_max:
+            self._best_cost = min(self._best_cost, assessment.cost)
         self._history.append((self._limit, assessment.peak))
         if self.spec.method == "model":
             padded = np.concatenate([np.asarray(self.recipe.a),
@@ -247,8 +250,7 @@ class LearningLoop:
     def _identify(self, index: int) -> tuple[Recipe, str]:
         """Fit the model's scalings to every trial so far, and re-plan on the fitted model."""
         fit = identify(self.model, self._trials, self.recipe.dt)
-        limit = fit.limit_for(self.spec.eta_max) if self.spec.target == "slosh" \
-            else self._fitted_limit(fit)
+        limit = self._fitted_limit(fit)
         problem = self.problem(limit).model_copy(update={"model": fit.model})
         try:
             recipe = plan(problem, name=f"{self.name}-{index + 1}")
@@ -267,16 +269,20 @@ class LearningLoop:
         return (1.0 - self.spec.band / 2) * self.spec.eta_max
 
     def _fitted_limit(self, fit: FlaskFit) -> float:
-        """The limit (m) a time-optimal plan on the fitted model is made for: the one whose
-        fitted crest (or trough) is the band's middle (a plan sits on its limit, and one fitted
-        to the limit itself lands above it as often as below), tightened by how far the last
-        plan on a fitted model missed it (the fit is still linear in the motion, and a flask
-        that hardens sloshes at the limit a little differently than on average)."""
-        target = self._aim
+        """The limit (m) a plan on the fitted model is made for: the one whose fitted crest (or
+        trough) is the aim, tightened by how far the last plan on a fitted model missed it
+        (the fit is still linear in the motion, and a flask that hardens sloshes at the limit a
+        little differently than on average). A time plan aims at the band's middle (it sits on
+        its limit, and one fitted to the limit itself lands above it as often as below); a
+        slosh plan at eta_max, never loosened beyond it (its limit need not bind)."""
+        aim = self._aim if self.spec.target == "time" else self.spec.eta_max
+        target = aim
         if len(self._history) >= 2 and self._history[-1][1] > 0:
             # The last trial ran a plan on a fitted model (the first ran the nominal one).
             planned, peak = self._history[-1]
-            target = fit.peak_for(planned) * self._aim / peak
+            target = fit.peak_for(planned) * aim / peak
+            if self.spec.target == "slosh":
+                target = min(target, aim)
         low, high = (f * self.spec.eta_max for f in LIMIT_RANGE)
         return float(np.clip(fit.limit_for(target), low, high))
 
@@ -351,7 +357,11 @@ def _as_window(eta: ArrayLike, n_window: int) -> FloatArray:
     return y
 
 
-def _measured_cost(problem: OCPProblem, eta: FloatArray) -> float:
-    """The η part of J (s) from a measured series (NaN samples skipped)."""
+def measured_cost(problem: OCPProblem, eta: FloatArray) -> float:
+    """The η part of J (s) from a measured series over the motion and the settle window: the
+    mean of (η/η_ref)² over the measured samples (NaN where no trusted frame) times the whole
+    window's length. Summed over the measured samples alone, a trial whose camera lost frames
+    (a third of them, in one daemon run on a loaded VM) looked that much calmer, and the slosh
+    loop compares trials by this cost."""
     scaled = eta[np.isfinite(eta)] / problem.eta_reference
-    return float(problem.dt * problem.weights.eta * scaled @ scaled)
+    return float(problem.dt * problem.weights.eta * eta.size * np.mean(scaled**2))

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
-from plans.ilc import FlaskFit, LearningLoop, LearnSpec, identify
+from plans.ilc import FlaskFit, LearningLoop, LearnSpec, identify, measured_cost
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem
@@ -119,6 +119,42 @@ def test_the_time_loop_on_the_fitted_model_beats_the_models_own_calmest_motions(
     assert final.in_band and final.action == "converged" and len(records) <= 4
     assert final.planned_limit_m < 0.005  # tightened below the limit on the fitted model
     assert final.duration_s < shortest_true_duration(truth)
+
+
+def test_the_slosh_loop_ends_within_the_limit_the_nominal_plan_broke() -> None:
+    """At 1.5 s the sloshier flask's 5 mm limit binds (its shortest calm duration is about
+    1.47 s). The nominal plan breaks it, and its low cost is no benchmark: the loop goes on past
+    a fitted plan that is cheaper than nothing but that, tightens the limit by its miss, and
+    stops only when a trial within the limit stops getting cheaper."""
+    truth = LiquidTruth(MODEL, SLOSHIER)
+    records = _run(LearningLoop(LearnSpec(target="slosh", duration=1.5, trials=5), MODEL), truth)
+    assert records[0].measured_peak_m > 0.007
+    final = records[-1]
+    assert final.action == "converged" and final.measured_peak_m <= 0.005
+    assert final.planned_limit_m < 0.005  # tightened by the last fitted plan's miss
+    within = [r for r in records if r.measured_peak_m <= 0.005]
+    assert len(within) >= 2 and final.measured_cost >= 0.99 * min(
+        r.measured_cost for r in within[:-1])
+
+
+def test_where_the_limit_does_not_bind_the_slosh_loop_cuts_the_residual() -> None:
+    truth = LiquidTruth(MODEL, SLOSHIER)
+    spec = LearnSpec(target="slosh", duration=1.5, eta_max=0.008, trials=4)
+    records = _run(LearningLoop(spec, MODEL), truth)
+    assert records[-1].action == "converged"
+    assert records[-1].measured_residual_m < 0.9 * records[0].measured_residual_m
+    assert records[-1].measured_cost < records[0].measured_cost
+
+
+def test_the_measured_cost_is_not_lowered_by_lost_frames() -> None:
+    """J's η part of a constant 2 mm over the window is dt·n·(2/5)²; with every other sample
+    lost it is the same, not half."""
+    problem = OCPProblem(goal="slosh", distance=0.6, duration=1.5, eta_max=0.005)
+    eta = np.full(625, 0.002)
+    expected = problem.dt * 625 * (0.002 / 0.005) ** 2
+    assert measured_cost(problem, eta) == pytest.approx(expected)
+    eta[::2] = np.nan
+    assert measured_cost(problem, eta) == pytest.approx(expected)
 
 
 def test_the_slosh_loop_fits_the_error_and_cuts_the_measured_peak() -> None:
