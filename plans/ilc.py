@@ -110,7 +110,7 @@ class LearningLoop:
     records: list[IterationRecord] = field(default_factory=list)
     _recipe: Recipe | None = None
     _limit: float = 0.0
-    _trials: list[tuple[FloatArray, FloatArray]] = field(default_factory=list)
+    _trials: list[FitTrial] = field(default_factory=list)
     _history: list[tuple[float, float]] = field(default_factory=list)
     _best_cost: float = math.inf
 
@@ -168,17 +168,19 @@ class LearningLoop:
             stop = ("budget spent", f"{self.spec.trials} trials run")
         return Assessment(measured, peak, residual, cost, in_band, stop)
 
-    def observe(self, measured_eta: ArrayLike, peak_m: float | None = None) -> Step:
+    def observe(self, measured_eta: ArrayLike, peak_m: float | None = None,
+                mirrored: bool = False) -> Step:
         """Take the measured η (m) of the last trial, on its recipe's grid over the motion and
-        the settle window (NaN where no trusted frame), and its peak (see `assess`), and decide
-        the next trial."""
+        the settle window (NaN where no trusted frame) and in the recipe's direction, its peak
+        (see `assess`), and whether the trial ran the recipe `mirrored` (the arm shuttling
+        back: its crests were the recipe's troughs), and decide the next trial."""
         assessment = self.assess(measured_eta, peak_m)
         if assessment.stop is not None:
             action, reason = assessment.stop
             return Step(self._record(assessment, action), None, True, reason)
         ran, planned_for = self.recipe, self._limit
         index = len(self.records) + 1
-        self._learn(assessment)
+        self._learn(assessment, mirrored)
         if self.spec.method == "limit":
             next_recipe, action = self._tighten(index)
         else:
@@ -188,12 +190,13 @@ class LearningLoop:
         return Step(record, next_recipe, False, action)
 
     def replay(self, measured_eta: ArrayLike, action: str, next_recipe: Recipe | None,
-               next_limit: float | None, peak_m: float | None = None) -> IterationRecord:
+               next_limit: float | None, peak_m: float | None = None,
+               mirrored: bool = False) -> IterationRecord:
         """Take back a trial decided on before (from the journal) without planning again: the
         same bookkeeping as `observe`, with the decision it made then."""
         assessment = self.assess(measured_eta, peak_m)
         if assessment.stop is None:
-            self._learn(assessment)
+            self._learn(assessment, mirrored)
         record = self._record(assessment, action)
         if next_recipe is not None:
             self.adopt(next_recipe, next_limit)
@@ -211,7 +214,7 @@ class LearningLoop:
         self.records.append(record)
         return record
 
-    def _learn(self, assessment: Assessment) -> None:
+    def _learn(self, assessment: Assessment, mirrored: bool) -> None:
         """What a trial the loop carries on from adds to the correction's data. Only a trial
         within the limit can be the slosh loop's best: one above it (the nominal plan on a
         flask that sloshes more) bought its low cost by breaking the limit."""
@@ -221,7 +224,7 @@ class LearningLoop:
         if self.spec.method == "model":
             padded = np.concatenate([np.asarray(self.recipe.a),
                                      np.zeros(len(assessment.measured) - self.recipe.n_samples)])
-            self._trials.append((padded, assessment.measured))
+            self._trials.append(FitTrial(padded, assessment.measured, -1.0 if mirrored else 1.0))
 
     # ---- the two corrections ------------------------------------------------------------
 
@@ -306,21 +309,34 @@ class FlaskFit:
         return 2.0 * peak / (1.0 + math.sqrt(1.0 + 4.0 * abs(self.crest_per_m) * peak))
 
 
-def identify(model: MSDModel, trials: list[tuple[FloatArray, FloatArray]],
-             dt: float) -> FlaskFit:
+@dataclass(frozen=True)
+class FitTrial:
+    """One trial as the fit takes it: the commanded accelerations `acc` (m/s²), the measured
+    `eta` (m, NaN where unmeasured), both in the recipe's direction, and `orientation`, +1 if
+    the trial ran the recipe as planned and −1 if mirrored: a crest is up whichever way the arm
+    moved, so in the recipe's direction a mirrored trial's crest term has the other sign."""
+
+    acc: FloatArray
+    eta: FloatArray
+    orientation: float = 1.0
+
+
+def identify(model: MSDModel, trials: list[FitTrial], dt: float) -> FlaskFit:
     """The scalings of `model` (frequency, damping, gain, and a delay) and the crest term that
-    best explain the measured η of `trials` ((acc, eta) pairs, m/s² and m, NaN where
-    unmeasured), by least squares on the exact kernel; each factor stays within `FIT_RANGE`, the
-    crest term within ±`MAX_CREST` / fill height. Trials of different lengths (a time-optimal
-    loop changes its duration) are padded at rest, unmeasured.
+    best explain the measured η of `trials`, by least squares on the exact kernel; each factor
+    stays within `FIT_RANGE`, the crest term within ±`MAX_CREST` / fill height. Trials of
+    different lengths (a time-optimal loop changes its duration) are padded at rest,
+    unmeasured.
 
     The crest term is fitted because a linear fit splits the difference between crests and
     troughs: on the twin each crest of a 5 mm slosh measures 2–5 % above it and each trough as
     much below, and a time-optimal plan, which touches its limit on both, then measures its
     crests above the limit by that much."""
-    n = max(a.size for a, _ in trials)
-    acc = np.vstack([np.pad(a, (0, n - a.size)) for a, _ in trials])
-    eta = np.vstack([np.pad(y, (0, n - y.size), constant_values=np.nan) for _, y in trials])
+    n = max(t.acc.size for t in trials)
+    acc = np.vstack([np.pad(t.acc, (0, n - t.acc.size)) for t in trials])
+    eta = np.vstack([np.pad(t.eta, (0, n - t.eta.size), constant_values=np.nan)
+                     for t in trials])
+    orientation = np.array([[t.orientation] for t in trials])
     seen = np.isfinite(eta)
     low, high = np.log(FIT_RANGE[0]), np.log(FIT_RANGE[1])
     crest = MAX_CREST / model.tank.fill_height
@@ -332,7 +348,7 @@ def identify(model: MSDModel, trials: list[tuple[FloatArray, FloatArray]],
 
     def residual(x: FloatArray) -> FloatArray:
         predicted = simulate_scaled(model, acc, scalings(x), dt, np)
-        predicted = predicted + x[4] * predicted**2
+        predicted = predicted + orientation * x[4] * predicted**2
         return (predicted - np.where(seen, eta, 0.0))[seen] / 1e-3
 
     # Start off the delay's bound (from exactly on it the trust-region method does not move) and

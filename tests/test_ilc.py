@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
-from plans.ilc import FlaskFit, LearningLoop, LearnSpec, identify, measured_cost
+from plans.ilc import FitTrial, FlaskFit, LearningLoop, LearnSpec, identify, measured_cost
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem
@@ -177,12 +177,27 @@ def test_the_fit_recovers_a_non_hardening_twins_departures_from_the_model(crest:
     loop = LearningLoop(LearnSpec(target="slosh", duration=1.5), MODEL)
     recipe = loop.first_plan()
     padded = np.concatenate([np.asarray(recipe.a), np.zeros(250)])
-    fit = identify(MODEL, [(padded, truth.simulate(padded, DT))], DT)
+    fit = identify(MODEL, [FitTrial(padded, truth.simulate(padded, DT))], DT)
     assert fit.model.gain_scale == pytest.approx(1.2, rel=0.01)
     assert fit.model.frequency_scale == pytest.approx(0.95, rel=0.01)
     assert fit.model.damping_scale == pytest.approx(0.55, rel=0.1)
     h = MODEL.tank.fill_height
     assert fit.crest_per_m * h == pytest.approx(crest, abs=0.005)
+
+
+def test_a_mirrored_trial_keeps_the_crest_up() -> None:
+    """The arm shuttles: a mirrored trial moves the other way, and its η, turned into the
+    recipe's direction, has its crests where the recipe's troughs are. With the orientation the
+    fit finds the crest term from a pair of opposite trials (it cancels without it)."""
+    config = SLOSHIER.model_copy(update={"hardening": 0.0})
+    truth = LiquidTruth(MODEL, config)
+    recipe = LearningLoop(LearnSpec(target="slosh", duration=1.5), MODEL).first_plan()
+    padded = np.concatenate([np.asarray(recipe.a), np.zeros(250)])
+    ahead = FitTrial(padded, truth.simulate(padded, DT))
+    back = FitTrial(padded, -truth.simulate(-padded, DT), orientation=-1.0)
+    fit = identify(MODEL, [ahead, back], DT)
+    assert fit.crest_per_m * MODEL.tank.fill_height == pytest.approx(0.1, abs=0.005)
+    assert fit.model.gain_scale == pytest.approx(1.2, rel=0.01)
 
 
 @given(limit=st.floats(min_value=1e-4, max_value=0.05),

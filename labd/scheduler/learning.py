@@ -93,8 +93,12 @@ def window_of(result: TrialResult) -> NDArray[np.float64] | None:
     window = result.details.get(WINDOW_KEY)
     if not isinstance(window, list):
         return None
-    sign = -1.0 if result.details.get("mirrored") else 1.0
+    sign = -1.0 if _mirrored(result) else 1.0
     return sign * np.array([math.nan if v is None else v for v in window], dtype=np.float64)
+
+
+def _mirrored(result: TrialResult) -> bool:
+    return bool(result.details.get("mirrored"))
 
 
 def _peak_of(result: TrialResult) -> float | None:
@@ -122,6 +126,7 @@ class _Observation:
     result_id: int
     window: NDArray[np.float64]
     peak_m: float | None
+    mirrored: bool
 
 
 class Learning:
@@ -169,7 +174,8 @@ class Learning:
             if self._sessions.get(item.campaign_id) is not session:  # that re-plan failed
                 await self._catch_up(item.campaign_id, item.campaign, spec)
                 return
-        await self._decide(session, _Observation(result.id, window, _peak_of(result)))
+        await self._decide(session, _Observation(result.id, window, _peak_of(result),
+                                                 _mirrored(result)))
 
     async def _catch_up(self, campaign_id: int, name: str, spec: LearnSpec) -> _Session:
         """Rebuild the loop from the journal and decide every finished trial it has not, in
@@ -206,7 +212,7 @@ class Learning:
                       limit: float) -> Recipe:
         try:
             step = await asyncio.to_thread(session.loop.observe, observation.window,
-                                           observation.peak_m)
+                                           observation.peak_m, observation.mirrored)
             assert step.next_recipe is not None
             recipe = self._checked(step.next_recipe)
             await self._keep(session, observation, ran, step.record, recipe, None)
@@ -262,7 +268,8 @@ class Learning:
             loop.adopt(recipes[row.recipe_sha256], row.planned_limit_m)
             following = recipes.get(row.next_recipe_sha256 or "")
             seen = observations[row.result_id]
-            loop.replay(seen.window, row.action, following, row.next_limit_m, seen.peak_m)
+            loop.replay(seen.window, row.action, following, row.next_limit_m, seen.peak_m,
+                        seen.mirrored)
         if not rows:
             loop.adopt(current)
         decided = {row.result_id for row in rows}
@@ -295,5 +302,6 @@ def _learning_state(journal: Journal, campaign_id: int) -> tuple[
         result = TrialResult.model_validate(json.loads(body))
         window = window_of(result)
         if window is not None and np.isfinite(window).any():
-            observations.append(_Observation(result_id, window, _peak_of(result)))
+            observations.append(_Observation(result_id, window, _peak_of(result),
+                                             _mirrored(result)))
     return rows, recipes, Recipe.model_validate_json(current_body), observations
