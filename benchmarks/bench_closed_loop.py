@@ -16,7 +16,8 @@ recipe's accelerations, not the simulated daemon; the planners never see it. Per
 Then (`--daemon yes|only`) the same cases through the simulated daemon, `labd run` on the twin:
 the learned models' plans as single trials, and the campaign option `learn = {…}` for the time
 goal (with each correction: the tightened limit, then the fitted model) and for slosh at 1.5 s
-(its first trial is the analytic plan), with the liquid still to
+(its first trial is the analytic plan; at η ≤ 5 mm and at a limit that does not bind), each
+`--repeat` times, only the `--cases` named, with the liquid still to
 0.1 mm at each start. There the liquid follows the emulated servo's actual pose, so the bound the
 loop is held to is the servo-aware one: bisection on the twin's whole plant, the emulator's servo
 then the truth (`drivers.twin.plant`), printed beside the offline bound; and the demo campaign
@@ -25,6 +26,7 @@ wait per trial including the damping decision and move, trials per hour, |η| at
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6]
         [--no-train | --models DIR] [--daemon yes|no|only] [--twin both|default|sloshier]
+        [--cases learned,time-limit,time-model,slosh,slosh-loose] [--repeat N]
         [--no-settling] [--only-settling]
 """
 
