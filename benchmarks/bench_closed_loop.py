@@ -62,6 +62,7 @@ ETA_MAX = 0.005
 TWINS = {"default": LiquidTruthConfig(),
          "sloshier": LiquidTruthConfig(gain_scale=1.2, frequency_scale=0.95)}
 THRESHOLD_M, HOLD_S = 0.0005, 0.5  # the campaign's default settle rule
+CAMPAIGNS = ("demo", "acquisition")  # the settling cases
 CAMERA_NOISE_M = 1e-4
 
 
@@ -365,14 +366,18 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
     finish(end, reason)
 
 
-def settling(name: str, truth: LiquidTruth, trials: int) -> None:
-    """The demo campaign's recipes and an acquisition campaign of `trials` random ones, each
-    settled passively, by the last session's active settling, and by this one's."""
+def settling(name: str, truth: LiquidTruth, trials: int,
+             campaigns: tuple[str, ...] = CAMPAIGNS) -> None:
+    """The demo campaign's recipes and an acquisition campaign of `trials` random ones (those
+    of `campaigns`), each settled passively, by the last session's active settling, and by
+    this one's."""
     from plans.campaign import load_campaign
 
     demo = load_campaign(Path(__file__).resolve().parents[1] / "recipes" / "campaigns" /
                          "demo.toml").recipes
-    for campaign, recipes in (("demo", demo), ("acquisition", random_recipes(11, trials))):
+    cases = {"demo": demo, "acquisition": random_recipes(11, trials)}
+    for campaign in campaigns:
+        recipes = cases[campaign]
         for mode in ("passive", "nominal", "fitted"):
             rng = np.random.default_rng(0)
             run = SettleRun(mode)
@@ -611,9 +616,52 @@ def _settle_figures(lines: list[dict]) -> str:
             f" of {len(lines)}" + (f"; decisions {reasons}" if reasons else "") + flask)
 
 
-def settling_through_the_daemon(config: LiquidTruthConfig, trials: int) -> None:
-    """The demo campaign, then an acquisition campaign of `trials` random recipes, through the
-    simulated daemon, with active settling off and on (the campaign's settle rule otherwise)."""
+def _round_text(round_: dict) -> str:
+    """One round of the hook, short: its decision and where its time went (ms)."""
+    late = round_.get("late_s")
+    return (f"{' '.join(round_['reason'].split('(')[0].split()[:3])} [lead "
+            f"{round_['lead_s'] * 1e3:.0f}, frame age {round_['frame_age_s'] * 1e3:.0f}, "
+            f"planning {round_['planning_s'] * 1e3:.0f}"
+            + ("" if late is None else f", late {late * 1e3:+.0f}")
+            + (f", move {round_['move_s'] * 1e3:.0f}" if round_["move_s"] else "") + "]")
+
+
+def _per_trial(lines: list[dict]) -> str:
+    """Each trial's wait (the hook, then the camera's hold) and the hook's rounds."""
+    rows = []
+    for line in lines:
+        phases, detail = line["details"]["phases_s"], line["details"]
+        hook = detail.get("active_settling", {})
+        rows.append(f"      {line['recipe'][:28]:28s} wait {phases.get('active_settle', 0.0):.2f}"
+                    f" + {phases.get('settle', 0.0):.2f} s, |η| at start "
+                    f"{(detail['settle'].get('eta_at_start_m') or 0.0) * 1e3:.3f} mm: "
+                    + "; ".join(_round_text(r) for r in hook.get("rounds", [])))
+    return "\n".join(rows)
+
+
+def _overruns(lines: list[dict]) -> str:
+    """How often a planned move was not ready in time, and the frame ages and planning times."""
+    rounds = [r for line in lines
+              for r in line["details"].get("active_settling", {}).get("rounds", [])]
+    planned = [r for r in rounds if r.get("late_s") is not None]
+    if not planned:
+        return ""
+    late = [r for r in planned if r["late_s"] > 0]
+    return (f"; {len(late)} of {len(planned)} planned moves overran; frame age at planning "
+            f"mean {np.mean([r['frame_age_s'] for r in planned]) * 1e3:.0f} ms (max "
+            f"{np.max([r['frame_age_s'] for r in planned]) * 1e3:.0f}), planning mean "
+            f"{np.mean([r['planning_s'] for r in planned]) * 1e3:.0f} ms (max "
+            f"{np.max([r['planning_s'] for r in planned]) * 1e3:.0f}), lead mean "
+            f"{np.mean([r['lead_s'] for r in planned]) * 1e3:.0f} ms")
+
+
+def settling_through_the_daemon(config: LiquidTruthConfig, trials: int,
+                                campaigns: tuple[str, ...] = CAMPAIGNS,
+                                verbose: bool = False) -> None:
+    """The demo campaign, then an acquisition campaign of `trials` random recipes (those of
+    `campaigns`), through the simulated daemon, with active settling off and on (the
+    campaign's settle rule otherwise); each trial's wait and rounds are printed for the demo,
+    and with `verbose` for every campaign."""
     from plans.campaign import load_campaign
 
     demo = load_campaign(Path(__file__).resolve().parents[1] / "recipes" / "campaigns" /
@@ -625,7 +673,8 @@ def settling_through_the_daemon(config: LiquidTruthConfig, trials: int) -> None:
         with tempfile.TemporaryDirectory() as folder, \
                 SimulatedDaemon(config, Path(folder)) as daemon:
             runs = {}
-            for name, recipes in (("demo", demo.recipes), ("acquisition", acquisition)):
+            for name in campaigns:
+                recipes = {"demo": demo.recipes, "acquisition": acquisition}[name]
                 daemon.run({"recipes": [r.model_dump(mode="json", by_alias=True)
                                         for r in recipes], "name": name,
                             "policy": policy.model_dump(mode="json")})
@@ -635,7 +684,10 @@ def settling_through_the_daemon(config: LiquidTruthConfig, trials: int) -> None:
         for name, lines in runs.items():
             done = [line for line in lines if line["status"] == "done"]
             print(f"  daemon settling {'active ' if active else 'passive'} {name} "
-                  f"({len(done)} of {len(lines)} done): {_settle_figures(done)}")
+                  f"({len(done)} of {len(lines)} done): {_settle_figures(done)}"
+                  f"{_overruns(done)}")
+            if name == "demo" or verbose:
+                print(_per_trial(done))
 
 
 def main() -> int:
@@ -660,10 +712,15 @@ def main() -> int:
                         help="skip the settling campaigns through the daemon")
     parser.add_argument("--only-settling", action="store_true",
                         help="active settling alone (offline; with --daemon, then the daemon's)")
+    parser.add_argument("--campaigns", choices=["both", *CAMPAIGNS], default="both",
+                        help="the settling campaigns to run (both: the demo, then acquisition)")
+    parser.add_argument("--per-trial", action="store_true",
+                        help="print every daemon settling trial's wait and rounds")
     args = parser.parse_args()
     cases = tuple(args.cases.split(","))
     if unknown := set(cases) - set(DAEMON_CASES):
         parser.error(f"--cases: unknown {sorted(unknown)}; choose from {DAEMON_CASES}")
+    campaigns = CAMPAIGNS if args.campaigns == "both" else (args.campaigns,)
     print("bench_closed_loop: the plant is the twin's truth offline, then the simulated daemon "
           "(--daemon); the machine is shared and loaded, so times are indicative")
     for name, config in TWINS.items():
@@ -673,9 +730,9 @@ def main() -> int:
         print(f"twin {name}: {config.model_dump(include={'gain_scale', 'frequency_scale'})}")
         if args.only_settling:
             if args.daemon != "only":
-                settling(name, truth, args.trials)
+                settling(name, truth, args.trials, campaigns)
             if args.daemon != "no":
-                settling_through_the_daemon(config, args.trials)
+                settling_through_the_daemon(config, args.trials, campaigns, args.per_trial)
             continue
         with tempfile.TemporaryDirectory() as folder:
             if args.no_train:
@@ -690,9 +747,9 @@ def main() -> int:
                 through_the_daemon(name, config, truth, models, cases, args.repeat)
         if args.daemon != "only":
             slosh(name, truth)
-            settling(name, truth, args.trials)
+            settling(name, truth, args.trials, campaigns)
         if args.daemon != "no" and not args.no_settling:
-            settling_through_the_daemon(config, args.trials)
+            settling_through_the_daemon(config, args.trials, campaigns, args.per_trial)
     return 0
 
 

@@ -244,7 +244,7 @@ async def test_a_poor_estimate_is_retried_while_the_camera_is_live() -> None:
     finally:
         feeder.cancel()
     assert decisions[:2] == ["poor", "real"]
-    assert outcome.rounds[0] == "wait: poor estimate (made up)"
+    assert outcome.rounds[0]["reason"] == "wait: poor estimate (made up)"
     assert outcome.damped, outcome.rounds
     assert robot.runs[0] == "damping"
 

@@ -26,7 +26,7 @@ import asyncio
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from statistics import median
 from typing import Any
@@ -192,13 +192,35 @@ class ActiveSettleOutcome:
     flask: dict[str, Any] = field(default_factory=dict)
     startup_error_s: float | None = None
     """How much later (s) than planned for the (last) move's first setpoint went out."""
-    rounds: list[str] = field(default_factory=list)
-    """Each round's decision, when the hook took more than one."""
+    rounds: list[dict[str, Any]] = field(default_factory=list)
+    """Each round's decision and timing (`RoundTiming.detail`), in order."""
 
     def detail(self) -> dict[str, Any]:
         return {"damped": self.damped, "reason": self.reason, "move_s": self.move_s,
                 "planning_s": self.planning_s, "flask": self.flask,
                 "startup_error_s": self.startup_error_s, "rounds": self.rounds}
+
+
+@dataclass(frozen=True)
+class RoundTiming:
+    """Where one round's time went (s): the lead it was planned with, the age of the last frame
+    when planning started, the planning (observer, decision and joint targets), and how late
+    the move was ready against its planned start (`late_s` > 0: it overran and did not run;
+    None when no move was planned)."""
+
+    reason: str
+    lead_s: float = 0.0
+    frame_age_s: float = 0.0
+    planning_s: float = 0.0
+    late_s: float | None = None
+    move_s: float = 0.0
+
+    def detail(self) -> dict[str, Any]:
+        return {"reason": self.reason, "lead_s": round(self.lead_s, 4),
+                "frame_age_s": round(self.frame_age_s, 4),
+                "planning_s": round(self.planning_s, 4),
+                "late_s": None if self.late_s is None else round(self.late_s, 4),
+                "move_s": round(self.move_s, 4)}
 
 
 def enabled(rule: SettleRule, *, simulated: bool, has_camera: bool) -> bool:
@@ -287,13 +309,26 @@ def _live(monitor: SettleMonitor) -> bool:
 
 def _combined(rounds: list[ActiveSettleOutcome], flask: FlaskTracker) -> ActiveSettleOutcome:
     """The hook's outcome over its rounds: damped if any round moved, the last round's reason,
-    the moves' and the planning's total times."""
+    the moves' and the planning's total times, and every round's timing."""
     moves = [r for r in rounds if r.damped]
     return ActiveSettleOutcome(
         bool(moves), rounds[-1].reason if not moves else moves[-1].reason,
         sum(r.move_s for r in moves), sum(r.planning_s for r in rounds), flask=flask.detail(),
         startup_error_s=moves[-1].startup_error_s if moves else None,
-        rounds=[r.reason for r in rounds])
+        rounds=[timing for r in rounds for timing in r.rounds])
+
+
+def _ended(timing: RoundTiming, flask: FlaskTracker, *, damped: bool = False,
+           startup_error_s: float | None = None) -> ActiveSettleOutcome:
+    """A round's outcome, logged: an overrun is a warning, for it costs a passive wait."""
+    detail = timing.detail()
+    if timing.late_s is not None and timing.late_s > 0:
+        log.warning("settle.overran", **detail)
+    else:
+        log.info("settle.round", **detail)
+    return ActiveSettleOutcome(damped, timing.reason, timing.move_s if damped else 0.0,
+                               timing.planning_s, flask=flask.detail(),
+                               startup_error_s=startup_error_s, rounds=[detail])
 
 
 async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDModel,
@@ -309,7 +344,7 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
         # Still by the camera's own rule, and the camera is live (a trial's recording tail often
         # sees to that): the wait that follows returns at once, and observing and planning
         # would only cost time.
-        return ActiveSettleOutcome(False, "wait: already settled", flask=flask.detail())
+        return _ended(RoundTiming("wait: already settled"), flask)
     if not flask.fits.fits:
         await flask.collect(wait=True)
         times, eta = monitor.since(since_ns)
@@ -319,12 +354,14 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
     window_start = max(since_ns, (times[-1] if times else now) - int(OBSERVE_WINDOW_S * 1e9))
     first = next((k for k, t in enumerate(times) if t >= window_start), len(times))
     frames = frames_on_grid(times[first:], eta[first:], window_start, camera_dt)
-    last_frame_ns = times[-1] if times else time.monotonic_ns()
+    planning_start = time.monotonic_ns()
+    last_frame_ns = times[-1] if times else planning_start
+    lead_s = lead.lead_s
     # The estimate is for the last frame; the model propagates it to when the liquid feels the
     # move's first sample: the planning lead, the arm's start-up, then the fitted delay.
-    send_at = last_frame_ns + int(lead.lead_s * 1e9)
+    send_at = last_frame_ns + int(lead_s * 1e9)
     startup = flask.startup_s
-    answers_s = lead.lead_s + startup + flask.delay_s(actuation_delay_s)
+    answers_s = lead_s + startup + flask.delay_s(actuation_delay_s)
     decision = await asyncio.to_thread(decide, flask.model(model), frames, camera_dt,
                                        threshold_m=rule.threshold_m, lead_s=answers_s,
                                        limits=limits)
@@ -333,16 +370,18 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
         plan = await robot.plan(decision.move.recipe, pose)
     planning = time.perf_counter() - started
     lead.add(planning)
+    timing = RoundTiming(decision.reason, lead_s, (planning_start - last_frame_ns) / 1e9,
+                         planning)
     if decision.move is None:
-        return ActiveSettleOutcome(False, decision.reason, planning_s=planning,
-                                   flask=flask.detail())
+        return _ended(timing, flask)
+    move = decision.move
     late = time.monotonic_ns() - send_at
     if late > 0:
-        return ActiveSettleOutcome(False, f"wait: planning overran the {lead.lead_s:g} s lead "
-                                          f"by {late / 1e9:.2f} s", planning_s=planning,
-                                   flask=flask.detail())
+        timing = replace(timing, reason=f"wait: planning overran the {lead_s:g} s lead by "
+                                        f"{late / 1e9:.2f} s", late_s=late / 1e9)
+        return _ended(timing, flask)
+    timing = replace(timing, late_s=late / 1e9, move_s=move.duration_s)
     await asyncio.sleep((send_at - time.monotonic_ns()) / 1e9)
-    move = decision.move
     log.info("settle.damping", duration_s=move.duration_s, free_decay_s=move.free_decay_s)
     called = time.monotonic_ns()
     result = await robot.run(move.recipe, pose, plan).wait()
@@ -353,5 +392,4 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
         took = (int(result.send_times_ns[0]) - called) / 1e9
         flask.startups.append(took)
         error = took - startup
-    return ActiveSettleOutcome(True, decision.reason, move.duration_s, planning,
-                               flask=flask.detail(), startup_error_s=error)
+    return _ended(timing, flask, damped=True, startup_error_s=error)
