@@ -249,7 +249,8 @@ def quiet_from(eta: np.ndarray, start: int) -> int:
 @dataclass
 class SettleRun:
     """One way of settling over a campaign: `mode` "passive", "nominal" (the last session's
-    active settling: nominal model, IK inside the move's start) or "fitted" (this one)."""
+    active settling before the flask fit: nominal model, IK inside the move's start, one
+    decision) or "fitted" (this one)."""
 
     mode: str
     lead: object = None
@@ -258,6 +259,8 @@ class SettleRun:
     starts: list[float] = field(default_factory=list)
     reasons: dict[str, int] = field(default_factory=dict)
     parts: dict[str, list[float]] = field(default_factory=dict)
+    trials: list[str] = field(default_factory=list)
+    """Per trial: its wait and the hook's rounds, as text."""
 
     def __post_init__(self) -> None:
         from labd.scheduler.active_settle import FlaskTracker, LeadBudget
@@ -297,7 +300,11 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
         t = np.arange(0.0, until, CAMERA_DT)
         return t, np.interp(t, np.arange(eta.size) * DT, eta) + noise[:t.size]
 
+    rounds: list[str] = []
+
     def finish(wait_end: int, reason: str) -> None:
+        run.trials.append(f"{recipe.name[:28]:28s} wait {wait_end * DT - hook:.2f} s, |η| at "
+                          f"start {abs(eta[wait_end]) * 1e3:.3f} mm: {'; '.join(rounds)}")
         run.waits.append(wait_end * DT - hook)
         run.starts.append(abs(eta[wait_end]))
         run.reasons[reason] = run.reasons.get(reason, 0) + 1
@@ -326,6 +333,8 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
                           measurement_std_m=CAMERA_NOISE_M)
         planning = time.perf_counter() - started
         run.lead.add(planning)
+        rounds.append(f"{now - hook:.2f} s {decision.reason[:decision.reason.find(' move')]}"
+                      f" (|η| {np.max(np.abs(frames[observed][-20:])) * 1e3:.1f} mm)")
         now += planning
         if decision.move is None:
             reason = decision.reason.split("(")[0].strip()
@@ -336,8 +345,7 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
             break
         if planning > lead:
             reason = "planning overran"
-            if now + RETRY_S < hook + RETRY_BUDGET_S:
-                now += RETRY_S
+            if fitted and now < hook + RETRY_BUDGET_S:  # at once, the lead grown by it
                 continue
             break
         actual = STARTUP_S + abs(rng.normal(0.0, STARTUP_SPREAD_S))
@@ -392,7 +400,9 @@ def settling(name: str, truth: LiquidTruth, trials: int,
                   f"max {np.max(run.starts) * 1e3:.3f} mm; {run.reasons}"
                   + (f"\n      damped trials, mean s: {parts}" if parts else "")
                   + (f"\n      fitted flask: {run.flask.detail()['fit']}"
-                     if mode == "fitted" else ""))
+                     if mode == "fitted" else "")
+                  + ("".join(f"\n        {trial}" for trial in run.trials)
+                     if campaign == "demo" and mode != "passive" else ""))
 
 
 # ---- the same cases through the simulated daemon ---------------------------------------------
@@ -678,8 +688,9 @@ def settling_through_the_daemon(config: LiquidTruthConfig, trials: int,
                 daemon.run({"recipes": [r.model_dump(mode="json", by_alias=True)
                                         for r in recipes], "name": name,
                             "policy": policy.model_dump(mode="json")})
-                runs[name] = [daemon.client.call("queue.get", {"id": line["item_id"]})
-                              ["results"][-1] for line in daemon.client.call(
+                runs[name] = [{**daemon.client.call("queue.get", {"id": line["item_id"]})
+                               ["results"][-1], "recipe": line["recipe"]}
+                              for line in daemon.client.call(
                                   "results.list", {"campaigns": [name]})["trials"]]
         for name, lines in runs.items():
             done = [line for line in lines if line["status"] == "done"]

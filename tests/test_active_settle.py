@@ -16,6 +16,7 @@ from drivers.kawasaki.planning import StreamPlan
 from drivers.kawasaki.pose import Pose
 from labd.scheduler import active_settle
 from labd.scheduler.active_settle import (
+    RETRY_S,
     STARTUP_GUESS_S,
     FlaskTracker,
     LeadBudget,
@@ -98,8 +99,9 @@ async def test_a_trusted_estimate_runs_a_damping_move_back_to_the_pose() -> None
 async def test_the_move_is_planned_for_where_the_arm_starts_after_its_delay(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """Before any flask fit, the arm is taken to follow its setpoints 54 ms late, and to send
-    the first one STARTUP_GUESS_S after `run()`: the move sent when the planning budget ends is
-    planned for the liquid's state that much later."""
+    the first one STARTUP_GUESS_S after `run()`: the move sent when the planning budget ends
+    (counted from when planning started, the last frame's age added) is planned for the
+    liquid's state that much later."""
     leads: list[float] = []
 
     def spy(*args: Any, lead_s: float, **kwargs: Any) -> Any:
@@ -108,8 +110,10 @@ async def test_the_move_is_planned_for_where_the_arm_starts_after_its_delay(
 
     monkeypatch.setattr(active_settle, "decide", spy)
     outcome, _ = await _settle_after_a_fast_move(actuation_delay_s=0.054)
-    assert leads == [pytest.approx(LEAD_S + STARTUP_GUESS_S + 0.054)]
     assert outcome.damped, outcome.reason
+    age = outcome.rounds[0]["frame_age_s"]
+    assert outcome.rounds[0]["lead_s"] == pytest.approx(LEAD_S + age, abs=1e-3)
+    assert leads == [pytest.approx(LEAD_S + age + STARTUP_GUESS_S + 0.054, abs=1e-3)]
 
 
 class PlanningRobot(FakeRobot):
@@ -182,7 +186,8 @@ async def test_the_trials_own_record_fits_the_flask_the_move_is_planned_on(
     assert fit.delay_s == pytest.approx(0.056, abs=0.004)
     (model, lead_s), = seen
     assert model.omega[0] == pytest.approx(truth.omega[0], rel=0.01)
-    assert lead_s == pytest.approx(LEAD_S + STARTUP_GUESS_S + fit.delay_s)
+    assert lead_s == pytest.approx(outcome.rounds[0]["lead_s"] + STARTUP_GUESS_S + fit.delay_s,
+                                   abs=1e-3)
 
 
 async def test_when_the_camera_goes_silent_the_scheduler_falls_back_to_waiting() -> None:
@@ -197,6 +202,19 @@ async def test_when_the_camera_goes_silent_the_scheduler_falls_back_to_waiting()
     assert robot.runs == []
 
 
+async def test_frames_that_stopped_coming_are_not_planned_on() -> None:
+    """Enough frames, but the last one is 0.6 s old: the camera is silent now, and the state
+    they give is too old to plan a move on."""
+    monitor, robot = SettleMonitor(), FakeRobot()
+    end = time.monotonic_ns() - int(0.9e9)
+    _sloshing_frames(monitor, end, 0.3)
+    outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                    robot=robot, pose=HOME, last_motion_end_ns=end,
+                                    lead=LeadBudget(ceiling_s=LEAD_S))
+    assert not outcome.damped and outcome.reason.startswith("wait: camera silent")
+    assert robot.runs == [] and len(outcome.rounds) == 1
+
+
 async def test_frames_the_model_cannot_explain_fall_back_to_waiting() -> None:
     monitor, robot = SettleMonitor(), FakeRobot()
     end = time.monotonic_ns() - int(0.3e9)
@@ -205,7 +223,8 @@ async def test_frames_the_model_cannot_explain_fall_back_to_waiting() -> None:
     outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
                                     robot=robot, pose=HOME, last_motion_end_ns=end,
                                     lead=LeadBudget(ceiling_s=LEAD_S))
-    assert not outcome.damped and "poor estimate" in outcome.reason
+    # Poor, then (the frames stop) silent: nothing moves either way.
+    assert not outcome.damped and "poor estimate" in outcome.rounds[0]["reason"]
     assert robot.runs == []
 
 
@@ -247,6 +266,65 @@ async def test_a_poor_estimate_is_retried_while_the_camera_is_live() -> None:
     assert outcome.rounds[0]["reason"] == "wait: poor estimate (made up)"
     assert outcome.damped, outcome.rounds
     assert robot.runs[0] == "damping"
+
+
+class SlowFirstPlanRobot(FakeRobot):
+    """A fake arm whose first joint-target plan takes `stall_s` (a stalled host), the rest none."""
+
+    def __init__(self, stall_s: float) -> None:
+        super().__init__()
+        self.stall_s = stall_s
+        self.plans = 0
+
+    async def plan(self, recipe: Recipe, start_pose: Pose) -> StreamPlan:
+        self.plans += 1
+        if self.plans == 1:
+            await asyncio.sleep(self.stall_s)
+        return await super().plan(recipe, start_pose)
+
+
+async def test_an_overrun_is_decided_again_at_once_with_a_longer_lead(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Planning that overran its budget does not run the stale move, nor fall back to a long
+    passive wait: the next decision follows at once, on fresh frames, with the budget grown to
+    cover the slow planning, and its move runs."""
+    monitor, robot = SettleMonitor(), SlowFirstPlanRobot(stall_s=0.4)
+    state = _state_after_fast_move()
+    end = time.monotonic_ns()
+    decay = MODEL.simulate(np.zeros(round(10.0 / CAMERA_DT)), CAMERA_DT, initial_state=state)
+
+    async def camera() -> None:
+        while True:
+            now = time.monotonic_ns()
+            monitor.add(now, float(decay[min(round((now - end) / 1e9 / CAMERA_DT),
+                                             decay.size - 1)]))
+            await asyncio.sleep(CAMERA_DT)
+
+    pauses: list[float] = []
+    sleep = asyncio.sleep
+
+    async def recorded(seconds: float, *args: Any) -> Any:
+        if seconds == RETRY_S:
+            pauses.append(seconds)
+        return await sleep(seconds, *args)
+
+    monkeypatch.setattr(asyncio, "sleep", recorded)
+    lead = LeadBudget(ceiling_s=LEAD_S)
+    lead.add(0.1)  # a budget of 0.2 s, which the stalled plan overruns
+    feeder = asyncio.create_task(camera())
+    try:
+        outcome = await settle_actively(RULE, monitor=monitor, model=MODEL, limits=Limits(),
+                                        robot=robot, pose=HOME, last_motion_end_ns=end,
+                                        lead=lead)
+    finally:
+        feeder.cancel()
+    first, second = outcome.rounds[:2]
+    assert first["reason"].startswith("wait: planning overran") and first["late_s"] > 0
+    assert first["move_s"] == 0.0
+    assert second["lead_s"] >= 2 * first["planning_s"]  # the budget covers the stall twice
+    assert second["reason"].startswith("damp") and second["late_s"] <= 0
+    assert outcome.damped and robot.runs[0] == "damping"
+    assert pauses == []  # no retry pause between them
 
 
 async def test_liquid_already_still_is_not_observed_nor_planned_for() -> None:

@@ -2,11 +2,13 @@
 
 After a trial the camera keeps measuring η. A moment after the motion ended (`OBSERVE_S`; a
 trial's recording tail usually covers it), the frames since then go to `plans.settling.decide`:
-a Kalman filter estimates the modal state, and if the estimate is trusted and a damping move that
-returns to the same pose beats the free decay, the move is streamed at the instant it was planned
-for. The camera wait that follows (`wait_until_settled`) confirms the settle; whenever anything
-is doubtful (too few frames, the camera silent, a poor estimate, planning that overran the lead)
-nothing moves and the wait alone does the job, as before.
+a Kalman filter estimates the modal state (or, for a slosh too large for the linear model, the
+frames' own free-decay fit), and if the estimate is trusted and a damping move that returns to
+the same pose beats the free decay, the move is streamed at the instant it was planned for. The
+camera wait that follows (`wait_until_settled`) confirms the settle; whenever anything is
+doubtful (too few frames, the camera silent, a poor estimate) nothing moves and the wait alone
+does the job, as before. A move whose planning overran its lead does not run; the decision is
+taken again at once, on fresh frames, with a lead grown by that planning time.
 
 A damping move works only if it meets the wave in phase, so the timing is measured, not assumed
 (`FlaskTracker`):
@@ -17,7 +19,12 @@ A damping move works only if it meets the wave in phase, so the timing is measur
 - the move's joint targets are computed inside the planning lead, not after it: the IK costs one
   controller call per sample, which used to start the move 30–40 ms late, unplanned for;
 - what is left between `run()` and the first setpoint (RTC start, the switch) is timed on every
-  move, and the next move is planned for its median.
+  move, and the next move is planned for its median;
+- the lead counts from when planning starts: the last frame's age then (10–90 ms of rendering
+  and vision on the loaded twin) is measured and added, not left to eat the planning budget.
+
+Every round's lead, frame age, planning time and lateness are kept in the trial's result
+(`details.active_settling.rounds`) and logged, an overrun as a warning.
 """
 
 from __future__ import annotations
@@ -52,15 +59,19 @@ OBSERVE_S = 0.3
 OBSERVE_WINDOW_S = 0.6
 """The observer reads at most the last this many s of frames (about two periods)."""
 
-MAX_MOVES = 2
-"""Damping moves per hook: a second one when the first left residual, and no more."""
+MAX_MOVES = 3
+"""Damping moves per hook: another while the last left residual, and no more than this. A large
+slosh takes three: the first, planned on its free decay, leaves about a quarter of the wave, the
+second (linear by then) most of the rest."""
 
 RETRY_S = 0.5
 """s to let a slosh the model did not explain decay before the next decision."""
 
-RETRIED = ("wait: poor estimate", "wait: planning overran")
-"""Decisions worth taking again a moment later: the slosh decays into the model's range, and a
-planning run that a stall made late is rare twice (the lead has grown for it meanwhile)."""
+POOR = "wait: poor estimate"
+OVERRAN = "wait: planning overran"
+"""The decisions worth taking again: a poor estimate `RETRY_S` later (the slosh decays into the
+model's range), an overrun at once (its planning time has grown the lead meanwhile, and the
+liquid does not wait: each overrun used to cost a passive wait of up to 10 s)."""
 
 RETRY_BUDGET_S = 4.0
 """s after the hook's start past which a poor estimate is not retried: a large slosh (the twin's
@@ -71,12 +82,18 @@ RESIDUAL_SHARE = 0.8
 """A move that leaves a measured |η| above this share of the threshold gets another round."""
 
 LEAD_S = 0.6
-"""s from the last frame read to the damping move's start: the planning budget before any
-planning time has been seen, and its ceiling. The move is planned for the state at that instant,
-and is not run if the planning took longer."""
+"""s from the start of planning to the damping move's start: the planning budget before any
+planning time has been seen, and its ceiling. The move is planned for the state at that instant
+(the last frame's age plus this), and is not run if the planning took longer."""
 
 FRESH_NS = 100_000_000
 """A camera whose last trusted frame is older than this (ns) is not trusted to say "settled"."""
+
+SILENT_NS = 500_000_000
+"""A camera whose last trusted frame is older than this (ns) is silent: nothing is planned on
+its frames, and a poor estimate is not retried. Frames reach the hook 10–90 ms after they were
+taken on the loaded twin (rendering and vision), so `FRESH_NS` would call a live camera silent
+after a trial's recording, the very moment a large slosh needs the retry."""
 
 MIN_LEAD_S = 0.15
 """The shortest lead (s), whatever the planning times seen."""
@@ -91,8 +108,9 @@ and switch over the controller's channels, with the joint targets already comput
 
 @dataclass
 class LeadBudget:
-    """The lead (s) the next damping move is planned with, from the planning times seen: twice
-    the slowest of the last few, within [MIN_LEAD_S, LEAD_S]. A fixed, generous lead is idle
+    """The planning budget (s) of the next damping move, from the planning times seen: twice
+    the slowest of the last few, within [MIN_LEAD_S, LEAD_S]; the move's lead is the last
+    frame's age when planning starts plus this. A fixed, generous lead is idle
     time on every damped trial (the observer and planner take 0.03–0.2 s in the daemon); a
     planning run that overruns a tighter one only makes that trial wait, as before. `ceiling_s`
     is the lead with no planning time seen yet, and the longest."""
@@ -252,10 +270,10 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
                           motion: MotionRecord | None = None,
                           actuation_delay_s: float = 0.0) -> ActiveSettleOutcome:
     """Observe, decide, and run a damping move back to `pose` if it is worth it. Decide again
-    `RETRY_S` later while the estimate is poor (a large slosh the linear model does not explain
-    decays into one it does) or the planning overran its lead, for up to `RETRY_BUDGET_S`, if the
-    camera is live; and once more after a move that left more than `RESIDUAL_SHARE` of the
-    threshold (at most `MAX_MOVES` moves).
+    `RETRY_S` later while the estimate is poor (a slosh the model does not explain may decay
+    into one it does), and at once when the planning overran its lead, for up to
+    `RETRY_BUDGET_S`, while the camera is live; and again after a move that left more than
+    `RESIDUAL_SHARE` of the threshold (at most `MAX_MOVES` moves).
 
     `lead` keeps the planning times across trials (a fresh one budgets `LEAD_S`), `flask` the
     fitted flask and the arm's start-up times; `motion` is the trial that just ended, fitted if
@@ -269,7 +287,7 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
     fit = None
     if motion is not None and motion.end_ns == last_motion_end_ns:
         fit = flask.record(model, motion, monitor)
-        if not flask.fits.fits:  # the first trial: its own fit, awaited, beats the nominal model
+        if flask.fits.empty:  # the first trial: its own fit, awaited, beats the nominal model
             flask.start_fit(fit)
             fit = None
     rounds: list[ActiveSettleOutcome] = []
@@ -290,11 +308,13 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
             _, eta = monitor.since(since)
             if not eta or max(abs(e) for e in eta) <= RESIDUAL_SHARE * rule.threshold_m:
                 break
-        elif (outcome.reason.startswith(RETRIED) and _live(monitor)
-              and time.monotonic_ns() + int(RETRY_S * 1e9) < retry_until):
-            await asyncio.sleep(RETRY_S)
-        else:
+            continue
+        pause = (0.0 if outcome.reason.startswith(OVERRAN)
+                 else RETRY_S if outcome.reason.startswith(POOR) else None)
+        if (pause is None or not _live(monitor)
+                or time.monotonic_ns() + int(pause * 1e9) >= retry_until):
             break
+        await asyncio.sleep(pause)
     if fit is not None:
         # Off the critical path: while the camera wait confirms the settle.
         flask.start_fit(fit)
@@ -302,8 +322,8 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
 
 
 def _live(monitor: SettleMonitor) -> bool:
-    """True if the camera's last trusted frame is fresh: a retry has new frames to read."""
-    times, _ = monitor.since(time.monotonic_ns() - FRESH_NS)
+    """True unless the camera is silent: a retry has new frames to read."""
+    times, _ = monitor.since(time.monotonic_ns() - SILENT_NS)
     return bool(times)
 
 
@@ -345,7 +365,7 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
         # sees to that): the wait that follows returns at once, and observing and planning
         # would only cost time.
         return _ended(RoundTiming("wait: already settled"), flask)
-    if not flask.fits.fits:
+    if flask.fits.empty:
         await flask.collect(wait=True)
         times, eta = monitor.since(since_ns)
     started = time.perf_counter()
@@ -356,9 +376,16 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
     frames = frames_on_grid(times[first:], eta[first:], window_start, camera_dt)
     planning_start = time.monotonic_ns()
     last_frame_ns = times[-1] if times else planning_start
-    lead_s = lead.lead_s
+    frame_age_s = (planning_start - last_frame_ns) / 1e9
+    if frame_age_s > SILENT_NS / 1e9:
+        return _ended(RoundTiming(f"wait: camera silent (last frame {frame_age_s:.2f} s old)",
+                                  frame_age_s=frame_age_s), flask)
+    # The budget counts from now, not from the frame: the frame's age (rendering and vision,
+    # more after a trial's recording) is known here, and left out it became the overruns.
+    lead_s = frame_age_s + lead.lead_s
     # The estimate is for the last frame; the model propagates it to when the liquid feels the
-    # move's first sample: the planning lead, the arm's start-up, then the fitted delay.
+    # move's first sample: the frame's age and the planning lead, the arm's start-up, then the
+    # fitted delay.
     send_at = last_frame_ns + int(lead_s * 1e9)
     startup = flask.startup_s
     answers_s = lead_s + startup + flask.delay_s(actuation_delay_s)
@@ -370,15 +397,14 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
         plan = await robot.plan(decision.move.recipe, pose)
     planning = time.perf_counter() - started
     lead.add(planning)
-    timing = RoundTiming(decision.reason, lead_s, (planning_start - last_frame_ns) / 1e9,
-                         planning)
+    timing = RoundTiming(decision.reason, lead_s, frame_age_s, planning)
     if decision.move is None:
         return _ended(timing, flask)
     move = decision.move
     late = time.monotonic_ns() - send_at
     if late > 0:
-        timing = replace(timing, reason=f"wait: planning overran the {lead_s:g} s lead by "
-                                        f"{late / 1e9:.2f} s", late_s=late / 1e9)
+        timing = replace(timing, reason=f"{OVERRAN} the {lead_s:.3f} s lead by "
+                                        f"{late / 1e9:.3f} s", late_s=late / 1e9)
         return _ended(timing, flask)
     timing = replace(timing, late_s=late / 1e9, move_s=move.duration_s)
     await asyncio.sleep((send_at - time.monotonic_ns()) / 1e9)

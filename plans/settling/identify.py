@@ -29,7 +29,7 @@ observer and the damping move use: one noisy trial does not move it much.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -81,10 +81,45 @@ class FlaskFit:
                               damping_scale=self.damping_scale, gain_scale=self.gain_scale)
 
 
-def fit_free_decay(times_s: ArrayLike, eta_m: ArrayLike, omega_guess: float,
-                   sigma_guess: float) -> tuple[float, float, float] | None:
-    """(ω (rad/s), ζ, half peak-to-peak (m)) of the damped oscillation in the frames, or None
-    if there is too little of it. `times_s` and `eta_m` are the tail's finite frames."""
+@dataclass(frozen=True)
+class FreeDecay:
+    """A damped oscillation fitted to frames: η(t) = e^{−σt}(A cos ω_d t + B sin ω_d t) + c,
+    t in s from the first frame (`omega_d`, `sigma` in rad/s and 1/s; A, B, c in m); `r2` is
+    the share of the frames' variance it explains."""
+
+    omega_d: float
+    sigma: float
+    cos_m: float
+    sin_m: float
+    offset_m: float
+    amplitude_m: float
+    """Half the frames' peak-to-peak (m)."""
+    r2: float
+
+    @property
+    def omega(self) -> float:
+        """The undamped natural frequency (rad/s)."""
+        return float(np.hypot(self.omega_d, self.sigma))
+
+    @property
+    def zeta(self) -> float:
+        return self.sigma / self.omega
+
+    def oscillation_at(self, t: float) -> tuple[float, float]:
+        """The oscillating part's η (m) and dη/dt (m/s) at `t` s from the first frame."""
+        decay = np.exp(-self.sigma * t)
+        c, s = np.cos(self.omega_d * t), np.sin(self.omega_d * t)
+        eta = decay * (self.cos_m * c + self.sin_m * s)
+        rate = decay * ((self.sin_m * self.omega_d - self.sigma * self.cos_m) * c
+                        - (self.cos_m * self.omega_d + self.sigma * self.sin_m) * s)
+        return float(eta), float(rate)
+
+
+def fit_decay(times_s: ArrayLike, eta_m: ArrayLike, omega_guess: float,
+              sigma_guess: float) -> FreeDecay | None:
+    """The damped oscillation in the frames (`times_s` s, `eta_m` m, finite), its frequency
+    searched within `SCALE_BOUNDS` of `omega_guess` (rad/s); None if there is too little of it
+    (fewer than 20 frames, shorter than `MIN_TAIL_S`, or smaller than `MIN_TAIL_AMPLITUDE_M`)."""
     t = np.asarray(times_s, dtype=np.float64)
     y = np.asarray(eta_m, dtype=np.float64)
     if t.size < 20 or t[-1] - t[0] < MIN_TAIL_S:
@@ -116,9 +151,18 @@ def fit_free_decay(times_s: ArrayLike, eta_m: ArrayLike, omega_guess: float,
                                                  [high * omega_guess, 20.0 * sigma_guess]))
     if not fit.success:
         return None
-    omega_d, sigma = fit.x
-    omega = float(np.hypot(omega_d, sigma))
-    return omega, float(sigma / omega), amplitude
+    coef, *_ = np.linalg.lstsq(basis(fit.x), y, rcond=None)
+    total = float(np.sum((y - y.mean()) ** 2))
+    r2 = 1.0 - float(np.sum(residual(fit.x) ** 2)) / total if total > 0 else 0.0
+    return FreeDecay(float(fit.x[0]), float(fit.x[1]), *(float(c) for c in coef), amplitude, r2)
+
+
+def fit_free_decay(times_s: ArrayLike, eta_m: ArrayLike, omega_guess: float,
+                   sigma_guess: float) -> tuple[float, float, float] | None:
+    """(ω (rad/s), ζ, half peak-to-peak (m)) of the damped oscillation in the frames, or None
+    if there is too little of it. `times_s` and `eta_m` are the tail's finite frames."""
+    decay = fit_decay(times_s, eta_m, omega_guess, sigma_guess)
+    return None if decay is None else (decay.omega, decay.zeta, decay.amplitude_m)
 
 
 def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLike,
@@ -173,23 +217,43 @@ def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLi
     return FlaskFit(omega / omega1, zeta / zeta1, gain, tau, r2)
 
 
+LINEAR_R2 = 0.98
+"""A fit explaining at least this share of its record is of a flask the linear model describes;
+below it (a large slosh in a shallow fill hardens the first mode) its gain is biased low."""
+
+
 @dataclass
 class FitHistory:
     """The last `keep` good fits of a campaign; `current` is their median, parameter by
-    parameter (None before the first)."""
+    parameter (None before the first).
+
+    Fits of records the linear model explains (r2 ≥ `LINEAR_R2`) are kept apart from the rough
+    ones, and only they count once there is one. A large slosh detunes a hardening first mode,
+    and the fit takes the smaller answer for a smaller gain: on the sloshier twin, a trapezoid's
+    24 mm slosh fits gain 0.69 against the 1.18 that small records give, and a damping move
+    planned on it leaves 70 % of the wave. While only rough fits exist, their median stands,
+    but with the nominal model's own gain (1), which is nearer on both twins."""
 
     keep: int = 5
     fits: deque[FlaskFit] = field(default_factory=deque)
+    rough: deque[FlaskFit] = field(default_factory=deque)
 
     def add(self, fit: FlaskFit) -> None:
-        self.fits.append(fit)
-        while len(self.fits) > self.keep:
-            self.fits.popleft()
+        kept = self.fits if fit.r2 >= LINEAR_R2 else self.rough
+        kept.append(fit)
+        while len(kept) > self.keep:
+            kept.popleft()
+
+    @property
+    def empty(self) -> bool:
+        return not (self.fits or self.rough)
 
     @property
     def current(self) -> FlaskFit | None:
-        if not self.fits:
+        used = self.fits or self.rough
+        if not used:
             return None
         columns = np.array([[f.frequency_scale, f.damping_scale, f.gain_scale, f.delay_s, f.r2]
-                            for f in self.fits])
-        return FlaskFit(*(float(v) for v in np.median(columns, axis=0)))
+                            for f in used])
+        fit = FlaskFit(*(float(v) for v in np.median(columns, axis=0)))
+        return fit if self.fits else replace(fit, gain_scale=1.0)
