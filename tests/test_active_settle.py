@@ -228,9 +228,13 @@ async def test_frames_the_model_cannot_explain_fall_back_to_waiting() -> None:
     assert robot.runs == []
 
 
-async def test_a_poor_estimate_is_retried_while_the_camera_is_live() -> None:
-    """A slosh the model does not explain at first (a large one, say) is decided on again
-    RETRY_S later, with the frames that came since, and damped then."""
+@pytest.mark.parametrize("first", ["wait: poor estimate (made up)",
+                                   "wait: only 17 trusted frames (camera silent?)"])
+async def test_a_poor_estimate_or_a_lagging_camera_is_retried_while_the_camera_is_live(
+        first: str) -> None:
+    """A slosh the model does not explain at first, or too few frames from a vision pipeline
+    that fell behind, is decided on again a moment later, with the frames that came since,
+    and damped then."""
     monitor, robot = SettleMonitor(), FakeRobot()
     state = _state_after_fast_move()
     end = time.monotonic_ns()
@@ -248,7 +252,7 @@ async def test_a_poor_estimate_is_retried_while_the_camera_is_live() -> None:
     def poor_then_real(*args: Any, **kwargs: Any) -> Any:
         if not decisions:
             decisions.append("poor")
-            return SettleDecision(None, "wait: poor estimate (made up)")
+            return SettleDecision(None, first)
         decisions.append("real")
         return decide(*args, **kwargs)
 
@@ -263,7 +267,7 @@ async def test_a_poor_estimate_is_retried_while_the_camera_is_live() -> None:
     finally:
         feeder.cancel()
     assert decisions[:2] == ["poor", "real"]
-    assert outcome.rounds[0]["reason"] == "wait: poor estimate (made up)"
+    assert outcome.rounds[0]["reason"] == first
     assert outcome.damped, outcome.rounds
     assert robot.runs[0] == "damping"
 

@@ -14,7 +14,7 @@ from plans.models.scaled import ScaledMSDModel
 from plans.profiles.trapezoid import trapezoid
 from plans.recipe import Limits
 from plans.settling.decide import decide
-from plans.settling.identify import LINEAR_R2, FitHistory, FlaskFit, fit_decay, fit_flask
+from plans.settling.identify import FitHistory, FlaskFit, fit_decay, fit_flask
 from plans.settling.observer import ModalObserver
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -113,18 +113,18 @@ def _trial_record(truth: LiquidTruth, acc: np.ndarray, tail_s: float = 1.3,
 
 
 def test_a_large_sloshs_fit_does_not_set_the_gain() -> None:
-    """A 1.2 s trapezoid sloshes the sloshier twin's 17 mm fill to over 20 mm: its fit explains
-    less of the record (the hardening detunes it) and its gain comes out far below the 1.2 that
-    a gentle move's record gives. The history takes the nominal gain while it has only such
+    """A 1.2 s trapezoid sloshes the sloshier twin's 17 mm fill to over 20 mm: the hardening
+    detunes it, and its fit's gain comes out far below the 1.2 that a gentle move's record
+    gives. The history takes the nominal gain while it has only such
     fits, and the gentle fit's once it has one."""
     truth = LiquidTruth(MODEL, SLOSHIER)
     limits = Limits()
     harsh = np.asarray(trapezoid(0.6, 1.2, limits=limits).a)
     rough = fit_flask(MODEL, harsh, DT, *_trial_record(truth, harsh), harsh.size * DT)
-    assert rough is not None and rough.r2 < LINEAR_R2 and rough.gain_scale < 0.9
+    assert rough is not None and not rough.linear and rough.gain_scale < 0.9
     gentle = np.asarray(trapezoid(0.15, 1.2, 0.5, limits=limits).a)
     linear = fit_flask(MODEL, gentle, DT, *_trial_record(truth, gentle), gentle.size * DT)
-    assert linear is not None and linear.r2 >= LINEAR_R2
+    assert linear is not None and linear.linear
     assert linear.gain_scale == pytest.approx(1.2, rel=0.05)
     history = FitHistory()
     history.add(rough)
@@ -140,7 +140,7 @@ def test_the_history_keeps_the_last_fits_of_each_kind() -> None:
     history = FitHistory(keep=2)
     assert history.empty and history.current is None
     for gain in (0.5, 0.6, 0.7):
-        history.add(FlaskFit(1.0, 0.5, gain, 0.05, 0.9))
+        history.add(FlaskFit(1.0, 0.5, gain, 0.05, 0.9, linear=False))
     assert not history.empty and len(history.rough) == 2
     for gain in (1.1, 1.2, 1.3):
         history.add(FlaskFit(1.0, 0.5, gain, 0.05, 0.99))

@@ -69,9 +69,17 @@ RETRY_S = 0.5
 
 POOR = "wait: poor estimate"
 OVERRAN = "wait: planning overran"
-"""The decisions worth taking again: a poor estimate `RETRY_S` later (the slosh decays into the
-model's range), an overrun at once (its planning time has grown the lead meanwhile, and the
-liquid does not wait: each overrun used to cost a passive wait of up to 10 s)."""
+FEW_FRAMES = "wait: only"
+"""The decisions worth taking again while the camera is live: a poor estimate `RETRY_S` later
+(the slosh decays into the model's range), an overrun at once (its planning time has grown the
+lead meanwhile, and the liquid does not wait: each overrun used to cost a passive wait of up to
+10 s), and too few frames `FRAMES_RETRY_S` later (the vision pipeline fell behind, as it does
+while the first trial's flask fit runs)."""
+
+FRAMES_RETRY_S = 0.2
+"""s for a camera that delivered too few frames to catch up before the next decision."""
+
+RETRY_PAUSES_S = {OVERRAN: 0.0, POOR: RETRY_S, FEW_FRAMES: FRAMES_RETRY_S}
 
 RETRY_BUDGET_S = 4.0
 """s after the hook's start past which a poor estimate is not retried: a large slosh (the twin's
@@ -309,8 +317,8 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
             if not eta or max(abs(e) for e in eta) <= RESIDUAL_SHARE * rule.threshold_m:
                 break
             continue
-        pause = (0.0 if outcome.reason.startswith(OVERRAN)
-                 else RETRY_S if outcome.reason.startswith(POOR) else None)
+        pause = next((pause for prefix, pause in RETRY_PAUSES_S.items()
+                      if outcome.reason.startswith(prefix)), None)
         if (pause is None or not _live(monitor)
                 or time.monotonic_ns() + int(pause * 1e9) >= retry_until):
             break

@@ -55,6 +55,13 @@ sign cannot be told apart."""
 
 DELAY_STEP_S = 0.002
 
+LINEAR_PEAK = 0.6
+"""A record whose |η| stayed within this share of the fill height is one the linear model
+describes. Beyond it a shallow fill's first mode hardens (its stiffness grows with (η/h)²):
+the large slosh detunes, and the fit takes the smaller answer for a smaller gain; on the twins
+a 13 mm slosh in the 17 mm fill fits a gain 10–17 % low, a 24 mm one 42 % low, while records
+under 10 mm fit it to 1–2 %."""
+
 MIN_R2 = 0.8
 """A fit that explains less of the record's variance than this is not used."""
 
@@ -73,6 +80,9 @@ class FlaskFit:
     gain_scale: float
     delay_s: float
     r2: float
+    linear: bool = True
+    """False when the record sloshed beyond `LINEAR_PEAK` × the fill height, where a shallow
+    fill's first mode hardens and the fitted gain comes out low."""
 
     def model(self, nominal: MSDModel) -> ScaledMSDModel:
         """`nominal` with these scalings (on every mode: only the first matters here)."""
@@ -214,12 +224,8 @@ def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLi
     r2 = 1.0 - costs[best] / total if total > 0 else 0.0
     if gain <= 0 or r2 < MIN_R2:
         return None
-    return FlaskFit(omega / omega1, zeta / zeta1, gain, tau, r2)
-
-
-LINEAR_R2 = 0.98
-"""A fit explaining at least this share of its record is of a flask the linear model describes;
-below it (a large slosh in a shallow fill hardens the first mode) its gain is biased low."""
+    linear = float(np.max(np.abs(y))) <= LINEAR_PEAK * model.tank.fill_height
+    return FlaskFit(omega / omega1, zeta / zeta1, gain, tau, r2, linear)
 
 
 @dataclass
@@ -227,19 +233,19 @@ class FitHistory:
     """The last `keep` good fits of a campaign; `current` is their median, parameter by
     parameter (None before the first).
 
-    Fits of records the linear model explains (r2 ≥ `LINEAR_R2`) are kept apart from the rough
-    ones, and only they count once there is one. A large slosh detunes a hardening first mode,
-    and the fit takes the smaller answer for a smaller gain: on the sloshier twin, a trapezoid's
-    24 mm slosh fits gain 0.69 against the 1.18 that small records give, and a damping move
-    planned on it leaves 70 % of the wave. While only rough fits exist, their median stands,
-    but with the nominal model's own gain (1), which is nearer on both twins."""
+    Fits of records the linear model describes (`FlaskFit.linear`) are kept apart from the
+    rough ones, and only they count once there is one. A large slosh detunes a hardening first
+    mode, and the fit takes the smaller answer for a smaller gain: on the sloshier twin, a
+    trapezoid's 24 mm slosh fits gain 0.69 against the 1.18 that small records give, and a
+    damping move planned on it leaves 70 % of the wave. While only rough fits exist, their
+    median stands, but with the nominal model's own gain (1), which is nearer on both twins."""
 
     keep: int = 5
     fits: deque[FlaskFit] = field(default_factory=deque)
     rough: deque[FlaskFit] = field(default_factory=deque)
 
     def add(self, fit: FlaskFit) -> None:
-        kept = self.fits if fit.r2 >= LINEAR_R2 else self.rough
+        kept = self.fits if fit.linear else self.rough
         kept.append(fit)
         while len(kept) > self.keep:
             kept.popleft()
@@ -256,4 +262,4 @@ class FitHistory:
         columns = np.array([[f.frequency_scale, f.damping_scale, f.gain_scale, f.delay_s, f.r2]
                             for f in used])
         fit = FlaskFit(*(float(v) for v in np.median(columns, axis=0)))
-        return fit if self.fits else replace(fit, gain_scale=1.0)
+        return fit if self.fits else replace(fit, gain_scale=1.0, linear=False)
