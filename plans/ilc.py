@@ -21,6 +21,9 @@ that motion, and the next trial is re-planned with it. Two corrections:
   ratio step from the first trial). Its plans stay the nominal model's motions, which on a
   flask unlike the model are not the shortest calm ones.
 
+A trial whose measured window has a hole long enough to hide a crest (dropped camera frames) is
+learned from but never stopped on (`LearningLoop.max_hole_s`).
+
 Every plan goes through the convex planners and `to_recipe`, so every motion limit holds however
 large or noisy the measured error is; a correction that leaves no feasible motion keeps the
 previous (valid) recipe instead and says so.
@@ -79,13 +82,16 @@ class IterationRecord:
 @dataclass(frozen=True)
 class Assessment:
     """One trial's measurement as the loop reads it: peak and residual |η| (m) over the window
-    and after the motion, the measured cost (s), and `stop` (action, reason) if the loop ends."""
+    and after the motion, the measured cost (s), the longest hole in the window (s), whether
+    the window is `trusted` to stop on, and `stop` (action, reason) if the loop ends."""
 
     measured: FloatArray
     peak: float
     residual: float
     cost: float
     in_band: bool
+    hole_s: float
+    trusted: bool
     stop: tuple[str, str] | None
 
 
@@ -158,15 +164,26 @@ class LearningLoop:
         cost = measured_cost(self.problem(self.spec.eta_max), measured)
         low = (1.0 - self.spec.band) * self.spec.eta_max
         in_band = low <= peak <= self.spec.eta_max
+        hole = _longest_hole(measured) * recipe.dt
+        trusted = hole <= self.max_hole_s
         stop: tuple[str, str] | None = None
-        if in_band and (self.spec.method == "limit" or self.spec.target == "time"):
+        if trusted and in_band and self.spec.target == "time":
             stop = ("converged", "measured peak within the band")
-        elif self.spec.target == "slosh" and peak <= self.spec.eta_max \
+        elif trusted and self.spec.target == "slosh" and peak <= self.spec.eta_max \
                 and cost >= self._best_cost * 0.99:
             stop = ("converged", "the measured cost stopped falling")
         elif len(self.records) + 1 >= self.spec.trials:
             stop = ("budget spent", f"{self.spec.trials} trials run")
-        return Assessment(measured, peak, residual, cost, in_band, stop)
+        return Assessment(measured, peak, residual, cost, in_band, hole, trusted, stop)
+
+    @property
+    def max_hole_s(self) -> float:
+        """The longest hole (s) in a trial's measured window that the loop stops on: one over
+        which the first mode's crest falls by at most half the band, 2·acos(1 − band/2)/ω₁
+        (24 ms for the 5 % band at 3 Hz). A longer one may have hidden the crest, and a peak
+        read too low can put a plan above the limit into the band; the loop then learns from
+        the trial but carries on."""
+        return 2.0 * math.acos(1.0 - self.spec.band / 2) / float(self.model.omega[0])
 
     def observe(self, measured_eta: ArrayLike, peak_m: float | None = None,
                 mirrored: bool = False) -> Step:
@@ -185,6 +202,9 @@ class LearningLoop:
             next_recipe, action = self._tighten(index)
         else:
             next_recipe, action = self._identify(index)
+        if not assessment.trusted:
+            action += (f" (not stopped on: a {assessment.hole_s * 1e3:.0f} ms hole in the "
+                       f"measured window, at most {self.max_hole_s * 1e3:.0f} ms)")
         record = self._record(assessment, action, ran, planned_for)
         self._recipe = next_recipe
         return Step(record, next_recipe, False, action)
@@ -218,7 +238,7 @@ class LearningLoop:
         """What a trial the loop carries on from adds to the correction's data. Only a trial
         within the limit can be the slosh loop's best: one above it (the nominal plan on a
         flask that sloshes more) bought its low cost by breaking the limit."""
-        if assessment.peak <= self.spec.eta_max:
+        if assessment.trusted and assessment.peak <= self.spec.eta_max:
             self._best_cost = min(self._best_cost, assessment.cost)
         self._history.append((self._limit, assessment.peak))
         if self.spec.method == "model":
@@ -358,6 +378,13 @@ def identify(model: MSDModel, trials: list[FitTrial], dt: float) -> FlaskFit:
                                                                crest]),
                         x_scale=[0.1, 0.3, 0.1, 0.1 * MAX_DELAY_S, 0.1 * crest])
     return FlaskFit(ScaledMSDModel.from_scalings(model, scalings(fit.x)), float(fit.x[4]))
+
+
+def _longest_hole(eta: FloatArray) -> int:
+    """The longest run of NaN samples in `eta`."""
+    lost = np.concatenate([[0], np.isnan(eta).astype(np.int8), [0]])
+    edges = np.flatnonzero(np.diff(lost))
+    return int(np.max(edges[1::2] - edges[::2], initial=0))
 
 
 def _as_window(eta: ArrayLike, n_window: int) -> FloatArray:

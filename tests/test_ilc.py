@@ -75,6 +75,23 @@ def test_the_tightened_limit_on_a_sloshier_flask_lands_in_the_band_near_its_boun
     assert abs(final.duration_s - bound) <= 0.03 * bound
 
 
+def test_a_window_with_a_hole_that_could_hide_a_crest_is_not_stopped_on() -> None:
+    """On the default flask the nominal plan measures in the band. With 100 ms of the window
+    lost (the camera dropped frames) the loop cannot know it missed no crest: it learns from
+    the trial and goes on; a 12 ms hole (two frames) is stopped on."""
+    loop = LearningLoop(LearnSpec(target="time"), MODEL)
+    assert loop.max_hole_s == pytest.approx(0.0238, abs=0.001)  # 2·acos(0.975)/ω₁, ω₁ ≈ 2π·3 Hz
+    eta = _measure(LiquidTruth(MODEL), loop.first_plan())
+    short, long = eta.copy(), eta.copy()
+    short[500:503] = np.nan
+    long[500:525] = np.nan
+    assert loop.assess(short).stop == ("converged", "measured peak within the band")
+    step = loop.observe(long)
+    assert step.record.in_band and not step.done
+    assert "not stopped on: a 100 ms hole" in step.record.action
+    assert step.next_recipe is not None
+
+
 def test_the_fitted_model_is_the_default_correction_for_both_goals() -> None:
     assert LearnSpec(target="time").method == "model"
     assert LearnSpec(target="slosh", duration=1.5).method == "model"
