@@ -567,11 +567,14 @@ def _time_loop(daemon: SimulatedDaemon, truth: LiquidTruth, campaign: str, corre
                       f"mm (plant {daemon.plant_peak(truth, r) * 1e3:.2f})" for r in runs)
     final = runs[-1]
     later = [r["peak_eta_measured_m"] for r in runs[1:]]
-    # The targets: the first trial may exceed; in the band by the fourth; no later
-    # trial above 5.25 mm; within 3 % of the shortest calm duration (the tailored bound).
-    met = (0.95 * ETA_MAX <= final["peak_eta_measured_m"] <= ETA_MAX and len(runs) <= 4
-           and max(later, default=0.0) <= 1.05 * ETA_MAX
-           and abs(final["duration_s"] / tailored - 1.0) <= 0.03)
+    # The targets: the first trial may exceed; one of the next three measures in the
+    # band (the loop stops there unless a hole in its window could hide a crest); no later
+    # trial above 5.25 mm; that trial within 3 % of the shortest calm duration (the tailored
+    # bound).
+    landed = next((r for r in runs[:4] if 0.95 * ETA_MAX <= r["peak_eta_measured_m"] <= ETA_MAX),
+                  None)
+    met = (landed is not None and max(later, default=0.0) <= 1.05 * ETA_MAX
+           and abs(landed["duration_s"] / tailored - 1.0) <= 0.03)
     print(f"    {campaign} (measured, and the plant's true peak offline): {len(runs)} trials "
           f"[{trail}] -> {final['learn_action']}; final {final['duration_s'] / bound:.3f}x the "
           f"servo-aware bound ({final['duration_s'] / tailored:.3f}x the tailored one); later "

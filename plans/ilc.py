@@ -21,8 +21,8 @@ that motion, and the next trial is re-planned with it. Two corrections:
   ratio step from the first trial). Its plans stay the nominal model's motions, which on a
   flask unlike the model are not the shortest calm ones.
 
-A trial whose measured window has a hole long enough to hide a crest (dropped camera frames) is
-learned from but never stopped on (`LearningLoop.max_hole_s`).
+A trial whose measured window has a hole that could hide a crest above eta_max (dropped camera
+frames; `hidden_peak`) is learned from but never stopped on.
 
 Every plan goes through the convex planners and `to_recipe`, so every motion limit holds however
 large or noisy the measured error is; a correction that leaves no feasible motion keeps the
@@ -82,15 +82,16 @@ class IterationRecord:
 @dataclass(frozen=True)
 class Assessment:
     """One trial's measurement as the loop reads it: peak and residual |η| (m) over the window
-    and after the motion, the measured cost (s), the longest hole in the window (s), whether
-    the window is `trusted` to stop on, and `stop` (action, reason) if the loop ends."""
+    and after the motion, the measured cost (s), the largest |η| (m) a hole in the window could
+    hide, whether the window is `trusted` to stop on, and `stop` (action, reason) if the loop
+    ends."""
 
     measured: FloatArray
     peak: float
     residual: float
     cost: float
     in_band: bool
-    hole_s: float
+    hidden_m: float
     trusted: bool
     stop: tuple[str, str] | None
 
@@ -164,8 +165,8 @@ class LearningLoop:
         cost = measured_cost(self.problem(self.spec.eta_max), measured)
         low = (1.0 - self.spec.band) * self.spec.eta_max
         in_band = low <= peak <= self.spec.eta_max
-        hole = _longest_hole(measured) * recipe.dt
-        trusted = hole <= self.max_hole_s
+        hidden = hidden_peak(measured, float(self.model.omega[0]), recipe.dt)
+        trusted = hidden <= self.spec.eta_max
         stop: tuple[str, str] | None = None
         if trusted and in_band and self.spec.target == "time":
             stop = ("converged", "measured peak within the band")
@@ -174,16 +175,7 @@ class LearningLoop:
             stop = ("converged", "the measured cost stopped falling")
         elif len(self.records) + 1 >= self.spec.trials:
             stop = ("budget spent", f"{self.spec.trials} trials run")
-        return Assessment(measured, peak, residual, cost, in_band, hole, trusted, stop)
-
-    @property
-    def max_hole_s(self) -> float:
-        """The longest hole (s) in a trial's measured window that the loop stops on: one over
-        which the first mode's crest falls by at most half the band, 2·acos(1 − band/2)/ω₁
-        (24 ms for the 5 % band at 3 Hz). A longer one may have hidden the crest, and a peak
-        read too low can put a plan above the limit into the band; the loop then learns from
-        the trial but carries on."""
-        return 2.0 * math.acos(1.0 - self.spec.band / 2) / float(self.model.omega[0])
+        return Assessment(measured, peak, residual, cost, in_band, hidden, trusted, stop)
 
     def observe(self, measured_eta: ArrayLike, peak_m: float | None = None,
                 mirrored: bool = False) -> Step:
@@ -203,8 +195,8 @@ class LearningLoop:
         else:
             next_recipe, action = self._identify(index)
         if not assessment.trusted:
-            action += (f" (not stopped on: a {assessment.hole_s * 1e3:.0f} ms hole in the "
-                       f"measured window, at most {self.max_hole_s * 1e3:.0f} ms)")
+            action += (f" (not stopped on: a hole in the measured window could hide "
+                       f"{assessment.hidden_m * 1e3:.2f} mm)")
         record = self._record(assessment, action, ran, planned_for)
         self._recipe = next_recipe
         return Step(record, next_recipe, False, action)
@@ -380,11 +372,23 @@ def identify(model: MSDModel, trials: list[FitTrial], dt: float) -> FlaskFit:
     return FlaskFit(ScaledMSDModel.from_scalings(model, scalings(fit.x)), float(fit.x[4]))
 
 
-def _longest_hole(eta: FloatArray) -> int:
-    """The longest run of NaN samples in `eta`."""
+def hidden_peak(eta: FloatArray, omega: float, dt: float) -> float:
+    """The largest |η| (m) the holes of a measured series (NaN where no trusted frame, every
+    `dt` s) could hide, if the liquid oscillates at `omega` (rad/s) between the frames either
+    side: a crest centred in a hole h s long shows at its edges as A·cos(ωh/2), so it is at
+    most the larger edge over that cosine (without bound from half a period). A hole at either
+    end is taken as twice as long, its one edge on both sides. 0 without holes."""
     lost = np.concatenate([[0], np.isnan(eta).astype(np.int8), [0]])
     edges = np.flatnonzero(np.diff(lost))
-    return int(np.max(edges[1::2] - edges[::2], initial=0))
+    hidden = 0.0
+    for start, end in zip(edges[::2], edges[1::2], strict=True):
+        sides = [abs(float(eta[k])) for k in (start - 1, end) if 0 <= k < eta.size]
+        if not sides:
+            return math.inf
+        span = (end - start + 1) * dt * (1 if len(sides) == 2 else 2)
+        half = 0.5 * omega * span
+        hidden = max(hidden, math.inf if half >= 0.5 * math.pi else max(sides) / math.cos(half))
+    return hidden
 
 
 def _as_window(eta: ArrayLike, n_window: int) -> FloatArray:

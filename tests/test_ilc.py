@@ -11,7 +11,15 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
-from plans.ilc import FitTrial, FlaskFit, LearningLoop, LearnSpec, identify, measured_cost
+from plans.ilc import (
+    FitTrial,
+    FlaskFit,
+    LearningLoop,
+    LearnSpec,
+    hidden_peak,
+    identify,
+    measured_cost,
+)
 from plans.models import EXAMPLE_TANK, MSDModel
 from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem
@@ -76,20 +84,40 @@ def test_the_tightened_limit_on_a_sloshier_flask_lands_in_the_band_near_its_boun
 
 
 def test_a_window_with_a_hole_that_could_hide_a_crest_is_not_stopped_on() -> None:
-    """On the default flask the nominal plan measures in the band. With 100 ms of the window
-    lost (the camera dropped frames) the loop cannot know it missed no crest: it learns from
-    the trial and goes on; a 12 ms hole (two frames) is stopped on."""
+    """On the default flask the nominal plan measures in the band. With 100 ms lost across its
+    peak (the camera dropped frames) a crest above the limit could be hiding there: the loop
+    learns from the trial and goes on. A 12 ms hole (two frames) across the peak, or a 40 ms
+    one across a zero crossing of the sloshing after the motion, is stopped on."""
     loop = LearningLoop(LearnSpec(target="time"), MODEL)
-    assert loop.max_hole_s == pytest.approx(0.0238, abs=0.001)  # 2·acos(0.975)/ω₁, ω₁ ≈ 2π·3 Hz
-    eta = _measure(LiquidTruth(MODEL), loop.first_plan())
-    short, long = eta.copy(), eta.copy()
-    short[500:503] = np.nan
-    long[500:525] = np.nan
-    assert loop.assess(short).stop == ("converged", "measured peak within the band")
-    step = loop.observe(long)
-    assert step.record.in_band and not step.done
-    assert "not stopped on: a 100 ms hole" in step.record.action
-    assert step.next_recipe is not None
+    recipe = loop.first_plan()
+    eta = _measure(LiquidTruth(MODEL), recipe)
+    top = int(np.argmax(np.abs(eta)))
+    after = eta[recipe.n_samples + 50:]
+    crossing = recipe.n_samples + 50 + int(np.flatnonzero(np.diff(np.sign(after)))[0])
+    short, quiet, across = eta.copy(), eta.copy(), eta.copy()
+    short[top - 1: top + 2] = np.nan
+    quiet[crossing - 4: crossing + 5] = np.nan
+    across[top - 12: top + 13] = np.nan
+    for window in (short, quiet):
+        assert loop.assess(window).stop == ("converged", "measured peak within the band")
+    step = loop.observe(across)
+    assert step.record.in_band and not step.done and step.next_recipe is not None
+    assert "not stopped on: a hole in the measured window could hide" in step.record.action
+
+
+def test_the_hidden_peak_of_a_sampled_cosine_is_its_amplitude() -> None:
+    """A cosine of amplitude 2 mm at 3 Hz with a hole centred on its crest: the bound from the
+    edges is the amplitude itself; a hole of half a period or more could hide anything."""
+    omega, dt = 2 * np.pi * 3.0, 0.004
+    t = np.arange(-0.5, 0.5, dt)
+    eta = 0.002 * np.cos(omega * t)
+    centre = int(np.argmin(np.abs(t)))
+    holed = eta.copy()
+    holed[centre - 10: centre + 11] = np.nan  # 84 ms between the frames either side
+    assert hidden_peak(holed, omega, dt) == pytest.approx(0.002, rel=1e-9)
+    assert hidden_peak(eta, omega, dt) == 0.0
+    holed[centre - 30: centre + 31] = np.nan  # 248 ms: more than half a period
+    assert hidden_peak(holed, omega, dt) == np.inf
 
 
 def test_the_fitted_model_is_the_default_correction_for_both_goals() -> None:
