@@ -5,6 +5,7 @@ everything the shipped Foxglove layout reads."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 from pathlib import Path
@@ -74,6 +75,9 @@ def test_a_client_watches_a_simulated_trial(tmp_path: Path) -> None:
         sent.ParseFromString(message.payload)
         stored.ParseFromString(in_file[(message.topic, message.log_time)])
         assert sent.data == stored.data
-    frames_in_file = sum(topic == topics.CAMERA_IMAGE for topic, _ in in_file)
-    assert len(images) < frames_in_file / 10  # decimated from 180 fps to RATE_HZ
+    # Decimated to RATE_HZ: no two images closer than its period. (A count against the file's
+    # frames depends on how many frames a loaded machine's camera lost.)
+    times = sorted(m.log_time for m in images)
+    assert all(b - a >= 1e9 / RATE_HZ for a, b in itertools.pairwise(times))
+    assert len(images) < sum(topic == topics.CAMERA_IMAGE for topic, _ in in_file)
     assert problems_against(path) == []
