@@ -34,6 +34,10 @@ from labd.vision.extractor import SurfaceExtractor
 
 log = structlog.get_logger("labd.station")
 
+TWIN_WAIT_FOR_MOTION_S = 1.0
+"""How long (s) the twin's camera waits for the emulated arm's motion to cover a frame's exposure
+before it draws the liquid from the motion known so far (`drivers.twin.liquid.LiquidTwin`)."""
+
 
 @dataclass
 class Station:
@@ -74,7 +78,8 @@ async def open_station(settings: Settings) -> AsyncIterator[Station]:
             twin = None
             if emulator is not None:
                 twin = TwinWorld(LiquidTruth(settings.msd_model(), settings.twin),
-                                 geometry.axis, cycle_s=emulator.config.cycle)
+                                 geometry.axis, cycle_s=emulator.config.cycle,
+                                 wait_for_motion_s=TWIN_WAIT_FOR_MOTION_S)
                 emulator.add_motion_listener(twin.on_motion)
             camera = make_source(settings.camera, eta_at=twin.eta_at if twin else None,
                                  tank_length_m=settings.tank.length)

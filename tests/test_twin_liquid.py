@@ -3,6 +3,8 @@ the online twin against the offline run, and the calibration against the seed's 
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -128,6 +130,50 @@ def test_online_twin_estimates_a_parabola_exactly() -> None:
         twin.add_motion(t0 + round(t * 1e9), 0.5 * a * t**2)
     estimates = [acc for _, acc in twin._acc][1:]  # the first is the rest before the motion
     np.testing.assert_allclose(estimates, a, rtol=1e-6)
+
+
+def _braking_motion(twin: LiquidTwin, t0: int, until_s: float, after_s: float = 0.0) -> None:
+    """A flask accelerating at 2 m/s² for 0.2 s, then braking at −2 m/s² to rest at 0.4 s,
+    sampled every 4 ms, from `after_s` until `until_s` (s)."""
+    for k in range(round(after_s / DT), round(until_s / DT)):
+        t = k * DT
+        s = t * t if t < 0.2 else 0.04 + 0.4 * (t - 0.2) - (t - 0.2) ** 2 if t < 0.4 else 0.08
+        twin.add_motion(t0 + round(t * 1e9), s)
+
+
+def test_a_frame_asked_for_during_a_stall_waits_for_the_motion() -> None:
+    # The emulator's ticks stop at 0.3 s, mid-brake (a host stall); a frame is wanted at 0.55 s.
+    t0, frame = 10_000_000_000, 10_000_000_000 + 550_000_000
+    complete = LiquidTwin(LiquidTruth(MODEL))
+    _braking_motion(complete, t0, 1.0)
+    truth_at_frame = complete.eta_at(frame)
+
+    impatient = LiquidTwin(LiquidTruth(MODEL))
+    _braking_motion(impatient, t0, 0.3)
+    held = impatient.eta_at(frame)  # the brake held for the stall: not the liquid's η
+    assert abs(held - truth_at_frame) > 0.5 * abs(truth_at_frame)
+
+    patient = LiquidTwin(LiquidTruth(MODEL), wait_for_motion_s=10.0)
+    _braking_motion(patient, t0, 0.3)
+    answers: list[float] = []
+    camera = threading.Thread(target=lambda: answers.append(patient.eta_at(frame)))
+    camera.start()
+    camera.join(0.2)
+    assert camera.is_alive()  # still waiting: the motion does not cover the frame yet
+    _braking_motion(patient, t0, 1.0, after_s=0.3)  # the ticks catch up
+    camera.join(10.0)
+    assert answers == [truth_at_frame]
+
+
+def test_a_wait_for_the_motion_gives_up_on_a_controller_that_stopped() -> None:
+    t0, frame = 10_000_000_000, 10_000_000_000 + 550_000_000
+    held = LiquidTwin(LiquidTruth(MODEL))
+    _braking_motion(held, t0, 0.3)
+    patient = LiquidTwin(LiquidTruth(MODEL), wait_for_motion_s=0.05)
+    _braking_motion(patient, t0, 0.3)
+    assert patient.eta_at(frame) == held.eta_at(frame)
+    with pytest.raises(ValueError, match="wait_for_motion_s"):
+        LiquidTwin(LiquidTruth(MODEL), wait_for_motion_s=-1.0)
 
 
 def test_twin_ignores_repeated_samples_and_rejects_non_finite_positions() -> None:

@@ -156,13 +156,23 @@ class LiquidTwin:
     window's centre; the truth's own delay (at least half a window) keeps that causal.
     `eta_at(t_ns)` integrates the liquid up to `t_ns` and returns η (m). Both may be called from
     different threads. Before any motion the flask is at rest.
+
+    With `wait_for_motion_s` > 0, `eta_at` first waits up to that long (s) for the motion to
+    cover `t_ns`. A host stall holds the emulator's tick thread, and a camera frame asked for
+    meanwhile would otherwise show the liquid under the last acceleration held for the whole
+    stall: through the daemon, one such frame at the end of a deceleration read 7.4 mm where
+    the motion's true peak was 4.8 mm.
     """
 
-    def __init__(self, truth: LiquidTruth, *, window: int = 7) -> None:
+    def __init__(self, truth: LiquidTruth, *, window: int = 7,
+                 wait_for_motion_s: float = 0.0) -> None:
         if window < 3 or window % 2 == 0:
             raise ValueError(f"window must be an odd number of samples ≥ 3, got {window}")
+        if not 0.0 <= wait_for_motion_s <= 10.0:
+            raise ValueError(f"wait_for_motion_s must be within [0, 10] s, got {wait_for_motion_s}")
         self.truth = truth
-        self._lock = threading.Lock()
+        self.wait_for_motion_s = wait_for_motion_s
+        self._lock = threading.Condition()
         self._positions: deque[tuple[int, float]] = deque(maxlen=window)
         self._acc: deque[tuple[int, float]] = deque()
         self._state = truth.zero_state()
@@ -184,6 +194,7 @@ class LiquidTwin:
             self._positions.append((t_ns, s_m))
             if len(self._positions) == self._positions.maxlen:
                 self._acc.append(self._centre_acceleration())
+                self._lock.notify_all()
 
     def _centre_acceleration(self) -> tuple[int, float]:
         samples = self._positions
@@ -202,9 +213,12 @@ class LiquidTwin:
         Times before the committed state return that state (the liquid cannot be rewound).
         """
         with self._lock:
+            if self.wait_for_motion_s > 0 and self._acc:
+                self._lock.wait_for(lambda: self._horizon_ns() >= t_ns,
+                                    timeout=self.wait_for_motion_s)
             if self._t_ns is None:
                 self._t_ns = t_ns
-            known = t_ns if not self._acc else min(t_ns, self._acc[-1][0] + self._delay_ns)
+            known = t_ns if not self._acc else min(t_ns, self._horizon_ns())
             # Commit whole steps only: a fixed step grid keeps the committed state independent
             # of when it was asked for.
             commit_to = self._t_ns + (known - self._t_ns) // self._step_ns * self._step_ns
@@ -218,6 +232,11 @@ class LiquidTwin:
             if t_ns > self._t_ns:
                 state = self._integrate(state, self._t_ns, t_ns)
             return float(self.truth.eta(state))
+
+    def _horizon_ns(self) -> int:
+        """How far (ns) the motion known so far determines the liquid: the last acceleration
+        estimate plus the delay. Call with the lock held and an estimate present."""
+        return self._acc[-1][0] + self._delay_ns
 
     def _acc_at(self, t_ns: int) -> float:
         """The delayed acceleration a(t − τ), linear between estimates, held after the last."""

@@ -67,16 +67,17 @@ class TickClock:
 
 class TwinWorld:
     """Liquid truth following a moving flask whose axis is the unit vector `axis` (base frame),
-    sampled by a controller ticking every `cycle_s` (s)."""
+    sampled by a controller ticking every `cycle_s` (s); `wait_for_motion_s` is the liquid's
+    (`LiquidTwin`), for a live controller whose ticks a host stall can hold back."""
 
     def __init__(self, truth: LiquidTruth, axis: Sequence[float], *, cycle_s: float = 0.004,
-                 window: int = 7) -> None:
+                 window: int = 7, wait_for_motion_s: float = 0.0) -> None:
         direction = np.asarray(axis, dtype=np.float64).reshape(-1)
         norm = float(np.linalg.norm(direction))
         if direction.shape != (3,) or not np.isfinite(norm) or norm == 0.0:
             raise ValueError(f"axis must be a non-zero 3-vector, got {tuple(axis)!r}")
         self.axis = direction / norm
-        self.liquid = LiquidTwin(truth, window=window)
+        self.liquid = LiquidTwin(truth, window=window, wait_for_motion_s=wait_for_motion_s)
         self.ticks = TickClock(cycle_s)
         self._origin: NDArray[np.float64] | None = None
         self.last_s_m = 0.0
