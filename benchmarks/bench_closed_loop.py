@@ -27,7 +27,11 @@ wait per trial including the damping decision and move, trials per hour, |η| at
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6]
         [--no-train | --models DIR] [--daemon yes|no|only] [--twin both|default|sloshier]
         [--cases learned,time-limit,time-model,slosh,slosh-loose] [--repeat N]
-        [--no-settling] [--only-settling]
+        [--no-settling] [--only-settling] [--campaigns both|demo|acquisition] [--per-trial]
+
+Each settling trial's wait is split into the hook and the camera's hold, and the hook's rounds
+(decision, lead, frame age at planning start, planning time, lateness, move) are printed for the
+demo campaign (`--per-trial`: for every campaign).
 """
 
 from __future__ import annotations
