@@ -283,7 +283,7 @@ class LearningLoop:
         """The measured peak (m) a time loop steers for: the band's middle."""
         return (1.0 - self.spec.band / 2) * self.spec.eta_max
 
-    def _fitted_limit(self, fit: FlaskFit) -> float:
+    def _fitted_limit(self, fit: ErrorModelFit) -> float:
         """The limit (m) a plan on the fitted model is made for: the one whose fitted crest (or
         trough) is the aim, tightened by how far the last plan on a fitted model missed it
         (the fit is still linear in the motion, and a flask that hardens sloshes at the limit a
@@ -303,7 +303,7 @@ class LearningLoop:
 
 
 @dataclass(frozen=True)
-class FlaskFit:
+class ErrorModelFit:
     """What `identify` found: the scaled model, and `crest_per_m` (1/m), the measured η's
     departure from it that grows with the square, η ≈ η_model + crest_per_m·η_model² (crests
     that rise higher than troughs sink: positive)."""
@@ -333,7 +333,7 @@ class FitTrial:
     orientation: float = 1.0
 
 
-def identify(model: MSDModel, trials: list[FitTrial], dt: float) -> FlaskFit:
+def identify(model: MSDModel, trials: list[FitTrial], dt: float) -> ErrorModelFit:
     """The scalings of `model` (frequency, damping, gain, and a delay) and the crest term that
     best explain the measured η of `trials`, by least squares on the exact kernel; each factor
     stays within `FIT_RANGE`, the crest term within ±`MAX_CREST` / fill height. Trials of
@@ -369,7 +369,7 @@ def identify(model: MSDModel, trials: list[FitTrial], dt: float) -> FlaskFit:
                         bounds=([low, low, low, 0.0, -crest], [high, high, high, MAX_DELAY_S,
                                                                crest]),
                         x_scale=[0.1, 0.3, 0.1, 0.1 * MAX_DELAY_S, 0.1 * crest])
-    return FlaskFit(ScaledMSDModel.from_scalings(model, scalings(fit.x)), float(fit.x[4]))
+    return ErrorModelFit(ScaledMSDModel.from_scalings(model, scalings(fit.x)), float(fit.x[4]))
 
 
 def hidden_peak(eta: FloatArray, omega: float, dt: float) -> float:

@@ -12,8 +12,8 @@ from pydantic import ValidationError
 
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
 from plans.ilc import (
+    ErrorModelFit,
     FitTrial,
-    FlaskFit,
     LearningLoop,
     LearnSpec,
     hidden_peak,
@@ -248,7 +248,7 @@ def test_a_mirrored_trial_keeps_the_crest_up() -> None:
 @given(limit=st.floats(min_value=1e-4, max_value=0.05),
        crest=st.floats(min_value=-30.0, max_value=30.0))
 def test_the_crest_aware_limit_inverts_the_crest_aware_peak(limit: float, crest: float) -> None:
-    fit = FlaskFit(ScaledMSDModel(tank=EXAMPLE_TANK), crest)
+    fit = ErrorModelFit(ScaledMSDModel(tank=EXAMPLE_TANK), crest)
     assert fit.peak_for(limit) == pytest.approx(limit + abs(crest) * limit**2)
     assert fit.limit_for(fit.peak_for(limit)) == pytest.approx(limit, rel=1e-9)
 
