@@ -30,6 +30,7 @@ import math
 import threading
 from collections import deque
 from functools import cached_property
+from operator import itemgetter
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -143,10 +144,6 @@ def delayed(acc: FloatArray, dt: float, delay_s: float) -> FloatArray:
     return shifted.reshape(acc.shape)
 
 
-def _time_of(estimate: tuple[int, float]) -> int:
-    return estimate[0]
-
-
 class LiquidTwin:
     """The truth model following the flask's measured position online.
 
@@ -246,10 +243,10 @@ class LiquidTwin:
             return 0.0
         if target >= acc[-1][0]:
             return acc[-1][1]
-        # A search, not a scan: with the camera off (a reposition) the estimates pile up, and
-        # the first frame after it integrates them all while holding the lock that the
+        # A search, not a scan: while nobody asks for η (a camera outage) the estimates pile
+        # up, and the next call integrates them all while holding the lock that the
         # emulator's tick thread needs for every sample.
-        after = bisect.bisect_right(acc, target, key=_time_of)
+        after = bisect.bisect_right(acc, target, key=itemgetter(0))
         (t0, a0), (t1, a1) = acc[after - 1], acc[after]
         return a0 + (a1 - a0) * (target - t0) / (t1 - t0)
 
