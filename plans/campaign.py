@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
@@ -80,6 +80,25 @@ class CampaignPolicy(BaseModel):
         default=None, description="learning across trials: the campaign repeats one motion, "
         "planned by the daemon and re-planned after each trial from the measured η "
         "(`plans.ilc`); its trials are the budget `learn.trials`")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _learning_settles_within_its_band(cls, data: Any) -> Any:
+        """A learning campaign that names no settle threshold gets half its band (0.125 mm for
+        the default 5 % of 5 mm), the loosest it can land with, instead of the 0.5 mm default
+        that `_fit_for_learning` would refuse."""
+        if not isinstance(data, dict) or data.get("learn") is None:
+            return data
+        settle = data.get("settle", {})
+        if isinstance(settle, SettleRule):
+            settle = settle.model_dump(exclude_unset=True)
+        if not isinstance(settle, dict) or "threshold_m" in settle:
+            return data
+        try:
+            learn = LearnSpec.model_validate(data["learn"])
+        except ValidationError:
+            return data  # the field's own validation reports it, with its location
+        return {**data, "settle": {**settle, "threshold_m": learn.band * learn.eta_max / 2}}
 
     @model_validator(mode="after")
     def _fit_for_learning(self) -> Self:

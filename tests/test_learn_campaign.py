@@ -74,9 +74,21 @@ def test_a_learning_campaign_takes_no_trials_and_one_pass(tmp_path: Path) -> Non
     with pytest.raises(ValidationError, match="repeat must be 1"):
         CampaignPolicy(repeat=2, learn=LearnSpec(), settle=STILL)
     with pytest.raises(ValidationError, match=r"threshold_m = 0.0005 m must be at most 0.000125"):
-        CampaignPolicy(learn=LearnSpec())  # the default threshold is 4 × half the band
+        CampaignPolicy(learn=LearnSpec(), settle=SettleRule(threshold_m=0.0005))
     with pytest.raises(ValidationError, match="at least one recipe"):
         Campaign(name="empty")
+
+
+def test_a_learning_campaign_without_a_threshold_settles_to_half_its_band(
+        tmp_path: Path) -> None:
+    path = tmp_path / "plain.toml"
+    path.write_text('name = "plain"\n[policy]\nlearn = { eta_max = 0.004, band = 0.1 }\n'
+                    '[policy.settle]\nhold_s = 0.8\n')
+    settle = load_campaign(path).policy.settle
+    assert settle.threshold_m == pytest.approx(0.1 * 0.004 / 2) and settle.hold_s == 0.8
+    over_the_api = Campaign.model_validate({"name": "api", "policy": {"learn": {}}})
+    assert over_the_api.policy.settle.threshold_m == pytest.approx(0.05 * 0.005 / 2)
+    assert CampaignPolicy().settle.threshold_m == 0.0005  # other campaigns keep the default
 
 
 def test_the_measured_window_sits_on_the_prediction_grid_with_gaps_unmeasured() -> None:
