@@ -33,7 +33,7 @@ demo: $(STAMP)
 	$(VENV)/bin/labd demo
 
 test: $(STAMP) lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py

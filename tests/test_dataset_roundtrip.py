@@ -375,7 +375,7 @@ def test_eta_is_the_twins_liquid_driven_by_the_commanded_motion_with_no_lag(
     (tests/test_prediction_alignment.py), so the median trial is held to a frame and a half."""
     settings = Settings()
     truth = LiquidTruth(settings.msd_model(), settings.twin)
-    lags = np.arange(-0.03, 0.03 + 1e-9, 0.0005)
+    lags = np.arange(-0.03, 0.03 + 1e-9, 0.001)  # 1 ms: a fifth of the frame it is held to
     best_lags = []
     for row in range(len(built["name"])):
         n = int(built["n_valid"][row])
