@@ -288,7 +288,9 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
         RESIDUAL_SHARE,
         RETRY_BUDGET_S,
         RETRY_S,
+        MoveCheck,
     )
+    from labd.scheduler.settle import SettleMonitor
     from plans.settling.identify import fit_flask
 
     acc = np.asarray(recipe.a)
@@ -368,7 +370,20 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
         run.part("move", move.size * DT)
         moves, reason = moves + 1, "damped"
         now += OBSERVE_S
-        _, seen = camera(now)
+        seen_t, seen = camera(now)
+        if fitted:  # the move's response, measured as the hook measures it
+            feel = frame_t[observed][-1] + lead + startup + delay
+            monitor = SettleMonitor(horizon_s=1e4)
+            for t_s, eta_m in zip(seen_t[seen_t >= feel], seen[seen_t >= feel], strict=True):
+                monitor.add(round(t_s * 1e9), float(eta_m))
+            move_model = decision.move.model
+            response = flask.measure(MoveCheck(decision.move, round(feel * 1e9),
+                                               actual - startup,
+                                               getattr(move_model, "gain_scale", 1.0), delay),
+                                     monitor)
+            if response is not None:
+                rounds[-1] += (f" [response × {response.gain_ratio:.3f}, "
+                               f"{response.shift_s * 1e3:+.0f} ms]")
         if np.max(np.abs(seen[-round(OBSERVE_S / CAMERA_DT):])) <= RESIDUAL_SHARE * THRESHOLD_M:
             break
     end = quiet_from(eta, round(now / DT))
@@ -649,7 +664,10 @@ def _per_trial(lines: list[dict]) -> str:
     for line in lines:
         phases, detail = line["details"]["phases_s"], line["details"]
         hook = detail.get("active_settling", {})
-        rows.append(f"      {line['recipe'][:28]:28s} wait {phases.get('active_settle', 0.0):.2f}"
+        peak = (line.get("peak_eta_measured_m") or 0.0) * 1e3
+        rows.append(f"      {line['recipe'][:28]:28s} peak {peak:4.1f} mm, fits "
+                    f"{hook.get('flask', {}).get('fits')}, wait "
+                    f"{phases.get('active_settle', 0.0):.2f}"
                     f" + {phases.get('settle', 0.0):.2f} s, |η| at start "
                     f"{(detail['settle'].get('eta_at_start_m') or 0.0) * 1e3:.3f} mm: "
                     + "; ".join(_round_text(r) for r in hook.get("rounds", [])))

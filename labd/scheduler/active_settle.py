@@ -48,8 +48,16 @@ from labd.scheduler.settle import SettleMonitor
 from plans.campaign import SettleRule
 from plans.models import MSDModel
 from plans.recipe import Limits
+from plans.settling.damping import DampingMove
 from plans.settling.decide import decide
-from plans.settling.identify import FitHistory, FlaskFit, fit_flask
+from plans.settling.identify import (
+    LINEAR_PEAK,
+    FitHistory,
+    FlaskFit,
+    MoveResponse,
+    fit_flask,
+    fit_move_response,
+)
 
 log = structlog.get_logger("labd.settle")
 
@@ -59,10 +67,11 @@ OBSERVE_S = 0.3
 OBSERVE_WINDOW_S = 0.6
 """The observer reads at most the last this many s of frames (about two periods)."""
 
-MAX_MOVES = 3
+MAX_MOVES = 4
 """Damping moves per hook: another while the last left residual, and no more than this. A large
-slosh takes three: the first, planned on its free decay, leaves about a quarter of the wave, the
-second (linear by then) most of the rest."""
+slosh takes three or four: the first, planned on its free decay, leaves about a quarter of the
+wave, the second (linear by then) most of the rest, and a third or fourth what is left above
+`RESIDUAL_SHARE` of the threshold."""
 
 RETRY_S = 0.5
 """s to let a slosh the model did not explain decay before the next decision."""
@@ -87,7 +96,10 @@ hardening shifts its frequency by several % above ~10 mm) decays into the linear
 within that, and beyond it the camera wait alone does as well."""
 
 RESIDUAL_SHARE = 0.8
-"""A move that leaves a measured |η| above this share of the threshold gets another round."""
+"""A move that leaves a measured |η| above this share of the threshold gets another round (whose
+decision may still be to wait). At 0.8 the sloshier twin's large slosh was left at 0.4–0.5 mm
+against the 0.5 mm rule: the camera, noise on top of that wave, took 3–5 s to see it below the
+threshold for its hold, where one more move takes under 1 s."""
 
 LEAD_S = 0.6
 """s from the start of planning to the damping move's start: the planning budget before any
@@ -148,13 +160,37 @@ class MotionRecord:
     end_ns: int
 
 
+@dataclass(frozen=True)
+class MoveCheck:
+    """What a damping move that ran was planned on, to measure its response by: `move` (its
+    model and start state), the instant (host ns) the liquid was to feel its first sample, how
+    much later (s) its first setpoint went out than planned for, and the flask's gain scaling
+    and delay (s) it was planned with."""
+
+    move: DampingMove
+    feel_ns: int
+    start_error_s: float
+    gain_scale: float
+    delay_s: float
+
+
 @dataclass
 class FlaskTracker:
-    """What active settling measures across trials: the flask's fitted first mode, and how long
-    the arm takes from `run()` to its first setpoint. One per station (the daemon's context)."""
+    """What active settling measures across trials: the flask's fitted first mode, how long the
+    arm takes from `run()` to its first setpoint, and what the damping moves did.
+
+    The trial records give the frequency and damping; the moves' measured responses
+    (`plans.settling.identify.fit_move_response`, the median of the last few), once there are
+    any, give the gain and the delay: they are measured at the amplitudes damping works at and
+    on the moves themselves, where a trial's record may have sloshed too far for its gain to be
+    fitted (all six of the sloshier twin's demo records do: the nominal gain stood, 18 % low,
+    and every move left about a fifth of its wave). One per station (the daemon's context)."""
 
     fits: FitHistory = field(default_factory=FitHistory)
     startups: deque[float] = field(default_factory=lambda: deque(maxlen=5))
+    responses: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=5))
+    """(gain scaling, delay s) per measured move, each absolute (the move's own times its
+    measured ratio and shift)."""
     _pending: asyncio.Task[FlaskFit | None] | None = None
 
     @property
@@ -162,14 +198,38 @@ class FlaskTracker:
         return median(self.startups) if self.startups else STARTUP_GUESS_S
 
     def model(self, nominal: MSDModel) -> MSDModel:
-        """The model to observe and plan on: the fitted one, else `nominal`."""
+        """The model to observe and plan on: the fitted one with the moves' measured gain,
+        else `nominal`."""
         fit = self.fits.current
+        if self.responses:
+            gain = median(g for g, _ in self.responses)
+            fit = replace(fit or FlaskFit(1.0, 1.0, 1.0, 0.0, 0.0), gain_scale=gain)
         return nominal if fit is None else fit.model(nominal)
 
     def delay_s(self, actuation_delay_s: float) -> float:
-        """s from a setpoint's send to the liquid's answer: fitted, else the arm's own delay."""
+        """s from a setpoint's send to the liquid's answer: the moves' measured one, else the
+        fitted one, else the arm's own delay."""
+        if self.responses:
+            return median(d for _, d in self.responses)
         fit = self.fits.current
         return actuation_delay_s if fit is None else fit.delay_s
+
+    def measure(self, check: MoveCheck, monitor: SettleMonitor) -> MoveResponse | None:
+        """The response of the move `check` describes, from the frames since the liquid was to
+        feel it; kept if the wave stayed small enough for the linear model (a hardened large
+        slosh answers a move differently)."""
+        times, eta = monitor.since(check.feel_ns)
+        model = check.move.model
+        if not eta or max(abs(e) for e in eta) > LINEAR_PEAK * model.tank.fill_height:
+            return None
+        t = (np.asarray(times, dtype=np.float64) - check.feel_ns) / 1e9
+        response = fit_move_response(model, check.move.start_state,
+                                     np.asarray(check.move.recipe.a), check.move.recipe.dt, t,
+                                     np.asarray(eta), move_start_s=check.start_error_s)
+        if response is not None:
+            self.responses.append((check.gain_scale * response.gain_ratio,
+                                   check.delay_s + response.shift_s))
+        return response
 
     def record(self, nominal: MSDModel, motion: MotionRecord,
                monitor: SettleMonitor) -> Callable[[], FlaskFit | None]:
@@ -204,7 +264,13 @@ class FlaskTracker:
     def detail(self) -> dict[str, Any]:
         fit = self.fits.current
         return {"startup_s": self.startup_s,
-                "fit": None if fit is None else {k: round(v, 4) for k, v in vars(fit).items()}}
+                "fit": None if fit is None else {k: round(v, 4) for k, v in vars(fit).items()},
+                "fits": {"linear": len(self.fits.fits), "rough": len(self.fits.rough)},
+                "moves_measured": len(self.responses),
+                "move_gain_scale": (round(median(g for g, _ in self.responses), 4)
+                                    if self.responses else None),
+                "move_delay_s": (round(median(d for _, d in self.responses), 4)
+                                 if self.responses else None)}
 
 
 @dataclass(frozen=True)
@@ -220,6 +286,8 @@ class ActiveSettleOutcome:
     """How much later (s) than planned for the (last) move's first setpoint went out."""
     rounds: list[dict[str, Any]] = field(default_factory=list)
     """Each round's decision and timing (`RoundTiming.detail`), in order."""
+    check: MoveCheck | None = None
+    """The move that ran, to measure its response by (not part of the record)."""
 
     def detail(self) -> dict[str, Any]:
         return {"damped": self.damped, "reason": self.reason, "move_s": self.move_s,
@@ -313,6 +381,11 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
             if moves >= MAX_MOVES:
                 break
             await asyncio.sleep(OBSERVE_S)
+            if outcome.check is not None:
+                response = flask.measure(outcome.check, monitor)
+                outcome.rounds[-1]["response"] = None if response is None else {
+                    "gain_ratio": round(response.gain_ratio, 4),
+                    "shift_s": round(response.shift_s, 4), "r2": round(response.r2, 4)}
             _, eta = monitor.since(since)
             if not eta or max(abs(e) for e in eta) <= RESIDUAL_SHARE * rule.threshold_m:
                 break
@@ -347,7 +420,8 @@ def _combined(rounds: list[ActiveSettleOutcome], flask: FlaskTracker) -> ActiveS
 
 
 def _ended(timing: RoundTiming, flask: FlaskTracker, *, damped: bool = False,
-           startup_error_s: float | None = None) -> ActiveSettleOutcome:
+           startup_error_s: float | None = None,
+           check: MoveCheck | None = None) -> ActiveSettleOutcome:
     """A round's outcome, logged: an overrun is a warning, for it costs a passive wait."""
     detail = timing.detail()
     if timing.late_s is not None and timing.late_s > 0:
@@ -356,7 +430,7 @@ def _ended(timing: RoundTiming, flask: FlaskTracker, *, damped: bool = False,
         log.info("settle.round", **detail)
     return ActiveSettleOutcome(damped, timing.reason, timing.move_s if damped else 0.0,
                                timing.planning_s, flask=flask.detail(),
-                               startup_error_s=startup_error_s, rounds=[detail])
+                               startup_error_s=startup_error_s, rounds=[detail], check=check)
 
 
 async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDModel,
@@ -396,7 +470,8 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
     # fitted delay.
     send_at = last_frame_ns + int(lead_s * 1e9)
     startup = flask.startup_s
-    answers_s = lead_s + startup + flask.delay_s(actuation_delay_s)
+    delay_s = flask.delay_s(actuation_delay_s)
+    answers_s = lead_s + startup + delay_s
     decision = await asyncio.to_thread(decide, flask.model(model), frames, camera_dt,
                                        threshold_m=rule.threshold_m, lead_s=answers_s,
                                        limits=limits)
@@ -426,4 +501,7 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
         took = (int(result.send_times_ns[0]) - called) / 1e9
         flask.startups.append(took)
         error = took - startup
-    return _ended(timing, flask, damped=True, startup_error_s=error)
+    check = MoveCheck(move, last_frame_ns + int(answers_s * 1e9),
+                      (error or 0.0) + (called - send_at) / 1e9,
+                      getattr(move.model, "gain_scale", 1.0), delay_s)
+    return _ended(timing, flask, damped=True, startup_error_s=error, check=check)

@@ -57,6 +57,11 @@ class DampingMove:
     envelope_after_m: float
     free_decay_s: float
     """How long (s) the liquid would take to fall below the threshold by itself."""
+    model: MSDModel
+    """The model the move was planned on."""
+    start_state: FloatArray
+    """The modal state (n_modes, 2) it was planned from, when the liquid feels its first
+    sample: with `model`, what the liquid would have done without it."""
 
     @property
     def duration_s(self) -> float:
@@ -213,4 +218,4 @@ def _as_move(model: MSDModel, state: FloatArray, a: FloatArray, s: FloatArray, v
         # Rounding at the edge of a limit: this length is not offered, and the recipe check
         # keeps a move that breaks a limit from ever leaving the planner.
         return None
-    return DampingMove(recipe, bound, free_decay_time(model, state, threshold_m))
+    return DampingMove(recipe, bound, free_decay_time(model, state, threshold_m), model, state)

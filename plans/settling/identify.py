@@ -228,6 +228,74 @@ def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLi
     return FlaskFit(omega / omega1, zeta / zeta1, gain, tau, r2, linear)
 
 
+MOVE_GAIN_BOUNDS = (0.5, 2.0)
+"""The share of its planned effect a damping move may be measured to have, to count: beyond it
+the estimate the move was planned from, not the flask's gain, is what was wrong."""
+
+MAX_MOVE_SHIFT_S = 0.04
+"""The longest timing error (s) the response fit's first-order shift term stands for."""
+
+MIN_MOVE_R2 = 0.8
+"""A move's scaled, shifted planned effect must explain this share of what it changed."""
+
+
+@dataclass(frozen=True)
+class MoveResponse:
+    """What a damping move did to η against what it was planned to do: its effect measured
+    `gain_ratio` × the planned one (the flask's gain against the model's), answering
+    `shift_s` s later than planned; `r2` is the share of the change it explains."""
+
+    gain_ratio: float
+    shift_s: float
+    r2: float
+
+
+def fit_move_response(model: MSDModel, state: ArrayLike, acc: ArrayLike, dt: float,
+                      times_s: ArrayLike, eta_m: ArrayLike, *,
+                      move_start_s: float = 0.0) -> MoveResponse | None:
+    """The measured response of one damping move, from the frames through and after it.
+
+    The move was planned on `model` from modal `state` (n_modes, 2) at the instant the liquid
+    was to feel its first sample; `times_s` count from that instant, and the move's
+    accelerations `acc` (m/s², every `dt` s) in fact began `move_start_s` s after it (the
+    arm's start-up error, measured). Without the move the liquid would have followed the
+    model's free decay from `state`; what the frames differ from it by is the move's effect,
+    fitted as g·e(t − τ) ≈ g·e(t) − g·τ·ė(t) on the model's planned effect e, by linear least
+    squares. On a linear liquid with the right frequency g is the flask's gain over the
+    model's: a gain the model has 20 % low leaves 20 % of every wave it damps, the wrong way
+    round. None when the frames say too little (the effect under `MIN_TAIL_AMPLITUDE_M`, or a
+    fit outside `MOVE_GAIN_BOUNDS`, `MAX_MOVE_SHIFT_S` or `MIN_MOVE_R2`)."""
+    a = np.asarray(acc, dtype=np.float64)
+    t = np.asarray(times_s, dtype=np.float64)
+    y = np.asarray(eta_m, dtype=np.float64)
+    keep = np.isfinite(y) & (t >= 0.0)
+    t, y = t[keep], y[keep]
+    if t.size < 20:
+        return None
+    n = int(np.ceil((t[-1] + abs(move_start_s)) / dt)) + 2
+    grid = np.arange(n) * dt
+    initial = np.asarray(state, dtype=np.float64).reshape(model.n_modes, 2)
+    free = np.interp(t, grid, model.simulate(np.zeros(n), dt, initial_state=initial))
+    planned = model.simulate(np.pad(a, (0, max(0, n - a.size)))[:n], dt)
+    effect = np.interp(t - move_start_s, grid, planned, left=0.0)
+    if 0.5 * float(np.ptp(effect)) < MIN_TAIL_AMPLITUDE_M:
+        return None
+    rate = np.interp(t - move_start_s, grid, np.gradient(planned, dt), left=0.0)
+    change = y - free
+    columns = np.column_stack([effect, rate])
+    (gain, lag), *_ = np.linalg.lstsq(columns, change, rcond=None)
+    residual = columns @ np.array([gain, lag]) - change
+    total = float(change @ change)
+    r2 = 1.0 - float(residual @ residual) / total if total > 0 else 0.0
+    low, high = MOVE_GAIN_BOUNDS
+    if not low <= gain <= high:
+        return None
+    shift = -float(lag) / float(gain)
+    if abs(shift) > MAX_MOVE_SHIFT_S or r2 < MIN_MOVE_R2:
+        return None
+    return MoveResponse(float(gain), shift, r2)
+
+
 @dataclass
 class FitHistory:
     """The last `keep` good fits of a campaign; `current` is their median, parameter by
