@@ -21,6 +21,7 @@ from labd.scheduler.active_settle import (
     FlaskTracker,
     LeadBudget,
     MotionRecord,
+    MoveCheck,
     enabled,
     frames_on_grid,
     settle_actively,
@@ -31,7 +32,9 @@ from plans.models import EXAMPLE_TANK, MSDModel
 from plans.models.scaled import ScaledMSDModel
 from plans.ocp import OCPProblem, plan
 from plans.recipe import Limits, Recipe
+from plans.settling.damping import plan_damping_move
 from plans.settling.decide import SettleDecision, decide
+from plans.settling.identify import LINEAR_PEAK, FlaskFit
 from tests.test_run_engine import HOME, FakeRobot
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -188,6 +191,60 @@ async def test_the_trials_own_record_fits_the_flask_the_move_is_planned_on(
     assert model.omega[0] == pytest.approx(truth.omega[0], rel=0.01)
     assert lead_s == pytest.approx(outcome.rounds[0]["lead_s"] + STARTUP_GUESS_S + fit.delay_s,
                                    abs=1e-3)
+
+
+def _measured_move(flask: FlaskTracker, truth: MSDModel, late_s: float, delay_s: float,
+                   wave: float = 1.0) -> Any:
+    """A damping move planned on `flask`'s model from `wave` × the fast move's slosh (as the
+    camera sees it), run on `truth` `late_s` after the instant planned for, and measured."""
+    planned_on = flask.model(MODEL)
+    seen_eta = wave * MODEL.eta_gain[:, None] * _state_after_fast_move()
+    state = seen_eta / planned_on.eta_gain[:, None]
+    move = plan_damping_move(planned_on, state, threshold_m=2.5e-4)
+    assert move is not None
+    dt = move.recipe.dt
+    drive = np.concatenate([np.zeros(round(late_s / dt)), np.asarray(move.recipe.a),
+                            np.zeros(round(0.6 / dt))])
+    eta = truth.simulate(drive, dt, initial_state=seen_eta / truth.eta_gain[:, None])
+    feel = 10_000_000_000
+    monitor = SettleMonitor()
+    noise = np.random.default_rng(3).normal(0.0, 1e-4, eta.size)
+    for k in range(0, eta.size, 2):  # 125 fps, about the camera's
+        monitor.add(feel + int(k * dt * 1e9), float(eta[k] + noise[k]))
+    check = MoveCheck(move, feel, 0.0, getattr(planned_on, "gain_scale", 1.0), delay_s)
+    return flask.measure(check, monitor)
+
+
+def test_a_measured_move_gives_the_gain_and_delay_the_next_move_is_planned_on() -> None:
+    """Every record sloshed too far for its gain to be fitted (the nominal gain stands, 20 %
+    low) and the fitted delay is 10 ms short: one move's measured response corrects both, and
+    the trial fit's frequency and damping stay."""
+    truth = ScaledMSDModel(tank=EXAMPLE_TANK, frequency_scale=0.95, damping_scale=0.55,
+                           gain_scale=1.2)
+    flask = FlaskTracker()
+    flask.fits.add(FlaskFit(0.95, 0.55, 0.69, 0.05, 0.9, linear=False))
+    assert flask.model(MODEL).eta_gain[0] == pytest.approx(MODEL.eta_gain[0])
+    response = _measured_move(flask, truth, late_s=0.012, delay_s=0.05)
+    assert response is not None and response.gain_ratio == pytest.approx(1.2, rel=0.04)
+    model = flask.model(MODEL)
+    assert model.eta_gain[0] == pytest.approx(truth.eta_gain[0], rel=0.04)
+    assert model.omega[0] == pytest.approx(truth.omega[0], rel=1e-6)
+    assert flask.delay_s(0.026) == pytest.approx(0.062, abs=0.003)
+    assert flask.detail()["moves_measured"] == 1
+    # The next move, planned on what was measured, is measured on target.
+    again = _measured_move(flask, truth, late_s=0.0, delay_s=flask.delay_s(0.026))
+    assert again is not None and again.gain_ratio == pytest.approx(1.0, abs=0.04)
+
+
+def test_a_move_on_a_hardened_large_wave_is_not_measured() -> None:
+    """A wave beyond the linear model's range (a shallow fill's first mode hardens) answers a
+    move otherwise: its response does not count towards the gain."""
+    flask = FlaskTracker()
+    peak = float(np.max(np.abs(MODEL.simulate(np.zeros(200), 0.004,
+                                              initial_state=_state_after_fast_move()))))
+    wave = 1.2 * LINEAR_PEAK * EXAMPLE_TANK.fill_height / peak
+    assert _measured_move(flask, MODEL, late_s=0.0, delay_s=0.05, wave=wave) is None
+    assert not flask.responses and flask.model(MODEL) is MODEL
 
 
 async def test_when_the_camera_goes_silent_the_scheduler_falls_back_to_waiting() -> None:
