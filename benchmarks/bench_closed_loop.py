@@ -364,12 +364,16 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
         k0 = round(first / DT) + lag
         drive[k0: k0 + move.size] += move
         eta = truth.simulate(drive, DT)
-        since = now = first + move.size * DT + STREAM_END_S
+        stream_end = first + move.size * DT + STREAM_END_S
         run.part("lead", lead)
         run.part("start-up", actual)
         run.part("move", move.size * DT)
         moves, reason = moves + 1, "damped"
-        now += OBSERVE_S
+        if fitted:  # the hook looks again OBSERVE_S after the liquid stopped feeling the move
+            since = first + move.size * DT + delay
+            now = max(stream_end, since + OBSERVE_S)
+        else:
+            since, now = stream_end, stream_end + OBSERVE_S
         seen_t, seen = camera(now)
         if fitted:  # the move's response, measured as the hook measures it
             feel = frame_t[observed][-1] + lead + startup + delay
@@ -379,12 +383,12 @@ def settle_trial(truth: LiquidTruth, recipe: Recipe, run: SettleRun,
             move_model = decision.move.model
             response = flask.measure(MoveCheck(decision.move, round(feel * 1e9),
                                                actual - startup,
-                                               getattr(move_model, "gain_scale", 1.0), delay),
-                                     monitor)
+                                               getattr(move_model, "gain_scale", 1.0), delay,
+                                               round(since * 1e9)), monitor)
             if response is not None:
                 rounds[-1] += (f" [response × {response.gain_ratio:.3f}, "
                                f"{response.shift_s * 1e3:+.0f} ms]")
-        if np.max(np.abs(seen[-round(OBSERVE_S / CAMERA_DT):])) <= RESIDUAL_SHARE * THRESHOLD_M:
+        if np.max(np.abs(seen[seen_t >= since])) <= RESIDUAL_SHARE * THRESHOLD_M:
             break
     end = quiet_from(eta, round(now / DT))
     if moves:
@@ -641,7 +645,10 @@ def _settle_figures(lines: list[dict]) -> str:
              f"{np.mean([len(h.get('rounds') or [1]) for h in moved]):.1f}, start-up error "
              f"mean {np.mean(errors) * 1e3:.0f} ms (|max| {np.max(np.abs(errors)) * 1e3:.0f})"
              f"; planning mean {np.mean([h['planning_s'] for h in hooks]):.2f} s; last fit "
-             f"{hooks[-1].get('flask', {}).get('fit')}" if moved and errors else "")
+             f"{hooks[-1].get('flask', {}).get('fit')}, moves measured "
+             f"{hooks[-1].get('flask', {}).get('moves_measured')} (gain × "
+             f"{hooks[-1].get('flask', {}).get('move_gain_scale')}, delay "
+             f"{hooks[-1].get('flask', {}).get('move_delay_s')} s)" if moved and errors else "")
     return (f"wait mean {np.mean(waits):.2f} s, max {np.max(waits):.2f} s; "
             f"{3600 * len(lines) / span:.0f} trials/h; |η| at the start mean "
             f"{np.mean(starts) * 1e3:.3f} mm, max {np.max(starts) * 1e3:.3f} mm; damped {damped}"
@@ -655,7 +662,9 @@ def _round_text(round_: dict) -> str:
             f"{round_['lead_s'] * 1e3:.0f}, frame age {round_['frame_age_s'] * 1e3:.0f}, "
             f"planning {round_['planning_s'] * 1e3:.0f}"
             + ("" if late is None else f", late {late * 1e3:+.0f}")
-            + (f", move {round_['move_s'] * 1e3:.0f}" if round_["move_s"] else "") + "]")
+            + (f", move {round_['move_s'] * 1e3:.0f}" if round_["move_s"] else "")
+            + (f", response × {response['gain_ratio']:.2f} {response['shift_s'] * 1e3:+.0f} ms"
+               if (response := round_.get("response")) else "") + "]")
 
 
 def _per_trial(lines: list[dict]) -> str:

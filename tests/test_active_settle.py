@@ -211,7 +211,8 @@ def _measured_move(flask: FlaskTracker, truth: MSDModel, late_s: float, delay_s:
     noise = np.random.default_rng(3).normal(0.0, 1e-4, eta.size)
     for k in range(0, eta.size, 2):  # 125 fps, about the camera's
         monitor.add(feel + int(k * dt * 1e9), float(eta[k] + noise[k]))
-    check = MoveCheck(move, feel, 0.0, getattr(planned_on, "gain_scale", 1.0), delay_s)
+    check = MoveCheck(move, feel, 0.0, getattr(planned_on, "gain_scale", 1.0), delay_s,
+                      feel + int(move.duration_s * 1e9))
     return flask.measure(check, monitor)
 
 

@@ -97,9 +97,10 @@ within that, and beyond it the camera wait alone does as well."""
 
 RESIDUAL_SHARE = 0.8
 """A move that leaves a measured |η| above this share of the threshold gets another round (whose
-decision may still be to wait). At 0.8 the sloshier twin's large slosh was left at 0.4–0.5 mm
-against the 0.5 mm rule: the camera, noise on top of that wave, took 3–5 s to see it below the
-threshold for its hold, where one more move takes under 1 s."""
+decision may still be to wait). The measure is the frames' raw peak over `OBSERVE_S`, the
+camera's noise on top: at 0.5 the noise alone (0.1 mm σ) started rounds that moved on waves of
+0.2 mm the camera would have passed at once (offline, the sloshier demo then waited 2.18 s a
+trial, against 1.41 s at 0.8)."""
 
 LEAD_S = 0.6
 """s from the start of planning to the damping move's start: the planning budget before any
@@ -164,14 +165,16 @@ class MotionRecord:
 class MoveCheck:
     """What a damping move that ran was planned on, to measure its response by: `move` (its
     model and start state), the instant (host ns) the liquid was to feel its first sample, how
-    much later (s) its first setpoint went out than planned for, and the flask's gain scaling
-    and delay (s) it was planned with."""
+    much later (s) its first setpoint went out than planned for, the flask's gain scaling and
+    delay (s) it was planned with, and when (host ns) the liquid stopped feeling it (the last
+    setpoint's send plus that delay): the frames from then on are a free decay again."""
 
     move: DampingMove
     feel_ns: int
     start_error_s: float
     gain_scale: float
     delay_s: float
+    free_from_ns: int
 
 
 @dataclass
@@ -377,10 +380,12 @@ async def settle_actively(rule: SettleRule, *, monitor: SettleMonitor, model: MS
         rounds.append(outcome)
         if outcome.damped:
             moves += 1
-            since = time.monotonic_ns()
+            # The liquid is free once the last setpoint has reached it, before the stream's
+            # end is confirmed (about 0.2 s later): the next look counts from then.
+            since = outcome.check.free_from_ns if outcome.check else time.monotonic_ns()
             if moves >= MAX_MOVES:
                 break
-            await asyncio.sleep(OBSERVE_S)
+            await asyncio.sleep(max(0.0, (since - time.monotonic_ns()) / 1e9 + OBSERVE_S))
             if outcome.check is not None:
                 response = flask.measure(outcome.check, monitor)
                 outcome.rounds[-1]["response"] = None if response is None else {
@@ -501,7 +506,9 @@ async def _one_round(rule: SettleRule, *, monitor: SettleMonitor, model: MSDMode
         took = (int(result.send_times_ns[0]) - called) / 1e9
         flask.startups.append(took)
         error = took - startup
+    last_send = int(result.send_times_ns[-1]) if result.send_times_ns.size else called
     check = MoveCheck(move, last_frame_ns + int(answers_s * 1e9),
                       (error or 0.0) + (called - send_at) / 1e9,
-                      getattr(move.model, "gain_scale", 1.0), delay_s)
+                      getattr(move.model, "gain_scale", 1.0), delay_s,
+                      last_send + int(delay_s * 1e9))
     return _ended(timing, flask, damped=True, startup_error_s=error, check=check)
