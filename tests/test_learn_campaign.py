@@ -164,11 +164,16 @@ def test_iterations_are_kept_once_in_order_and_hand_the_next_plan_on(tmp_path: P
     assert lines[1].recipe == "learn-2" and lines[0].planned_limit_m == 0.005
     table = render(lines, summaries(lines))
     assert "learning campaign learn:" in table and "converged" in table
+    assert (lines[0].learn_residual_m, lines[0].learn_cost_s) == (0.001, 0.1)
+    first_row = next(row for row in table.splitlines() if "re-planned for limit" in row)
+    assert first_row.split()[:7] == ["1", "5.00", f"{first.duration:.3f}", "-", "7.60", "1.00",
+                                     "0.100"]
     csv_path = tmp_path / "results.csv"
     with csv_path.open("w", newline="") as out:
         write_csv(lines, out)
     header = csv_path.read_text().splitlines()[0].split(",")
-    assert {"learn_iteration", "planned_limit_m", "learn_action"} <= set(header)
+    assert {"learn_iteration", "planned_limit_m", "learn_action", "learn_residual_m",
+            "learn_cost_s"} <= set(header)
     assert json.loads(lines[0].model_dump_json())["learn_iteration"] == 1
     journal.close()
 

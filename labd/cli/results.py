@@ -100,18 +100,20 @@ def _num(value: float | int | None, fmt: str) -> str:
 
 
 def _iterations(lines: Sequence[TrialLine]) -> list[str]:
-    """Each learning campaign's iterations: the limit planned for, the duration, the peaks, and
-    what the loop did next."""
+    """Each learning campaign's iterations: the limit planned for, the duration, the peaks, the
+    residual after the motion and the measured cost (the slosh loop's yardstick), and what the
+    loop did next."""
     out: list[str] = []
     for campaign in dict.fromkeys(line.campaign for line in lines if line.learn_iteration):
         out += ["", f"learning campaign {campaign}:",
                 f"  {'iter':>4} {'limit mm':>8} {'dur s':>6} {'η pred mm':>9} {'η meas mm':>9}"
-                "  action"]
+                f" {'resid mm':>8} {'J s':>6}  action"]
         for line in lines:
             if line.campaign == campaign and line.learn_iteration is not None:
                 out.append(f"  {line.learn_iteration:>4} {_mm(line.planned_limit_m):>8} "
                            f"{line.duration_s:6.3f} {_mm(line.peak_eta_predicted_m):>9} "
-                           f"{_mm(line.peak_eta_measured_m):>9}  {line.learn_action}")
+                           f"{_mm(line.peak_eta_measured_m):>9} {_mm(line.learn_residual_m):>8} "
+                           f"{_num(line.learn_cost_s, '.3f'):>6}  {line.learn_action}")
     return out
 
 

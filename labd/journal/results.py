@@ -73,6 +73,12 @@ class TrialLine(BaseModel):
         default=None, description="the η limit the learning loop planned this run for")
     learn_action: str | None = Field(
         default=None, description="what the learning loop did after this run")
+    learn_residual_m: float | None = Field(
+        default=None, description="the largest measured |η| of the settle window after the "
+        "motion, as the learning loop saw it")
+    learn_cost_s: float | None = Field(
+        default=None, description="the η part of the cost J (s) on the measured η, what the "
+        "slosh loop compares its trials by")
 
 
 class CampaignSummary(BaseModel):
@@ -96,7 +102,8 @@ SELECT r.id, r.item_id, i.campaign_id, c.name, i.trial_index, r.attempt, rc.name
        json_extract(r.row, '$.details.mirrored'), r.file_path, r.started_at, r.finished_at,
        li.iteration, li.planned_limit_m, li.action,
        json_extract(r.row, '$.details.actuation.delay_s'),
-       json_extract(r.row, '$.details.actuation.measured')
+       json_extract(r.row, '$.details.actuation.measured'),
+       li.measured_residual_m, li.measured_cost
 FROM results r
 JOIN items i ON i.id = r.item_id
 JOIN campaigns c ON c.id = i.campaign_id
@@ -173,7 +180,8 @@ def _line(row: Sequence[Any]) -> TrialLine:
         mirrored=None if row[18] is None else bool(row[18]), file=row[19], started_at=row[20],
         finished_at=row[21], models=models, learn_iteration=row[22], planned_limit_m=row[23],
         learn_action=row[24], actuation_delay_s=row[25],
-        actuation_measured=None if row[26] is None else bool(row[26]))
+        actuation_measured=None if row[26] is None else bool(row[26]),
+        learn_residual_m=row[27], learn_cost_s=row[28])
 
 
 def _models(metrics: dict[str, Any]) -> dict[str, dict[str, float | None]]:
