@@ -12,7 +12,9 @@ that motion, and the next trial is re-planned with it. Two corrections:
   `plans.models.kernel`), and the next motion is planned on the fitted model. For the time goal
   it is planned for the limit whose fitted crest is the band's middle, tightened by how far the
   last fitted plan missed it; it stops when the measured peak is in [(1 − band)·eta_max,
-  eta_max]. For slosh at a fixed duration it stops when the measured cost stops falling. A
+  eta_max]. For slosh at a fixed duration it stops when the measured cost stops falling, and
+  runs the best trial's motion again instead of a re-plan from which the fitted model expects
+  less than `MIN_EXPECTED_GAIN` (on a flask the model fits, a re-plan adds only the fit's error). A
   non-parametric error series e(t) added to the prediction (classic ILC) was tried first and
   does not converge here: the twin's delay and frequency shift make e depend on the motion.
 - **tightened limit** (target "time", `correction = "limit"`): the measured peak is close to
@@ -57,6 +59,16 @@ FIT_RANGE = (0.5, 2.0)
 
 MAX_DELAY_S = 0.1
 """The longest delay (s) the fit may find."""
+
+MIN_EXPECTED_GAIN = 0.01
+"""A slosh re-plan is run only if the fitted model expects it to cut the cost J of the best trial
+so far by at least this share; otherwise the best trial's motion runs again. On a flask the model
+already fits, a re-plan adds only the fit's error: through the daemon on the default twin, where
+the analytic plan is within 0.4 % of the cost of one on the twin's own factors, every loop that
+re-planned anyway ended 0.05–0.15 mm above the analytic plan's residual. J is mostly the
+motion's own tilt, which no plan of that duration avoids, so a gain worth a re-plan is small in
+J: offline, the fitted model expects 0.2–0.4 % on the default twin, and 1.5 % on the sloshier
+one with a limit that does not bind, where the re-plan cuts the residual by 13 %."""
 
 MAX_CREST = 0.5
 """The fitted crest term stays within ± this over the tank's fill height (1/m): at most 50 %
@@ -120,6 +132,9 @@ class LearningLoop:
     _trials: list[FitTrial] = field(default_factory=list)
     _history: list[tuple[float, float]] = field(default_factory=list)
     _best_cost: float = math.inf
+    _best: tuple[int, Recipe, float] | None = None
+    """The slosh loop's cheapest trial within the limit: its iteration, recipe and the limit it
+    was planned for."""
 
     def problem(self, eta_max: float) -> OCPProblem:
         s = self.spec
@@ -230,8 +245,10 @@ class LearningLoop:
         """What a trial the loop carries on from adds to the correction's data. Only a trial
         within the limit can be the slosh loop's best: one above it (the nominal plan on a
         flask that sloshes more) bought its low cost by breaking the limit."""
-        if assessment.trusted and assessment.peak <= self.spec.eta_max:
-            self._best_cost = min(self._best_cost, assessment.cost)
+        if assessment.trusted and assessment.peak <= self.spec.eta_max \
+                and assessment.cost < self._best_cost:
+            self._best_cost = assessment.cost
+            self._best = (len(self.records) + 1, self.recipe, self._limit)
         self._history.append((self._limit, assessment.peak))
         if self.spec.method == "model":
             padded = np.concatenate([np.asarray(self.recipe.a),
@@ -271,12 +288,26 @@ class LearningLoop:
             recipe = plan(problem, name=f"{self.name}-{index + 1}")
         except PlanningError as exc:
             return self.recipe, f"kept the previous plan: the fitted model has none ({exc})"
-        self._limit = limit
         fitted = fit.model
-        return recipe, (f"re-planned on the fitted model: frequency × "
-                        f"{fitted.frequency_scale:.3f}, damping × {fitted.damping_scale:.3f}, "
-                        f"gain × {fitted.gain_scale:.3f}, crest "
-                        f"{fit.crest_per_m * fitted.tank.fill_height:+.3f}/h")
+        factors = (f"frequency × {fitted.frequency_scale:.3f}, damping × "
+                   f"{fitted.damping_scale:.3f}, gain × {fitted.gain_scale:.3f}, crest "
+                   f"{fit.crest_per_m * fitted.tank.fill_height:+.3f}/h")
+        if self.spec.target == "slosh" and self._best is not None:
+            best_index, best_recipe, best_limit = self._best
+            gain = 1.0 - self._fitted_cost(fit, recipe) / self._fitted_cost(fit, best_recipe)
+            if gain < MIN_EXPECTED_GAIN:
+                self._limit = best_limit
+                return best_recipe, (f"kept the plan of iteration {best_index}: the fitted "
+                                     f"model ({factors}) expects {gain:.1%} from a re-plan")
+        self._limit = limit
+        return recipe, f"re-planned on the fitted model: {factors}"
+
+    def _fitted_cost(self, fit: ErrorModelFit, recipe: Recipe) -> float:
+        """The η part of J (s) that `fit` predicts for `recipe` over its window."""
+        n_window = recipe.n_samples + round(self.spec.settle / recipe.dt)
+        acc = np.pad(np.asarray(recipe.a, float), (0, n_window - recipe.n_samples))
+        eta = fit.model.simulate(acc, recipe.dt)
+        return measured_cost(self.problem(self.spec.eta_max), eta + fit.crest_per_m * eta**2)
 
     @property
     def _aim(self) -> float:

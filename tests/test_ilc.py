@@ -191,6 +191,20 @@ def test_where_the_limit_does_not_bind_the_slosh_loop_cuts_the_residual() -> Non
     assert records[-1].measured_cost < records[0].measured_cost
 
 
+def test_on_a_flask_the_model_fits_the_slosh_loop_keeps_its_plan() -> None:
+    """The flask is the model itself: the fit finds it, the re-plan is the same motion, and the
+    fitted model expects nothing from it; so the plan runs again rather than a fitted one that
+    could only add the fit's error, and the loop stops when that repeat is no cheaper."""
+    truth = LiquidTruth(MODEL, LiquidTruthConfig(damping_scale=1.0, gain_scale=1.0,
+                                                 delay_s=0.0, hardening=0.0,
+                                                 crest_asymmetry=0.0))
+    records = _run(LearningLoop(LearnSpec(target="slosh", duration=1.5, trials=4), MODEL), truth)
+    assert records[0].action.startswith("kept the plan of iteration 1")
+    assert [r.action for r in records[1:]] == ["converged"]
+    assert records[1].recipe_name == records[0].recipe_name
+    assert records[1].measured_cost == pytest.approx(records[0].measured_cost, rel=1e-9)
+
+
 def test_the_measured_cost_is_not_lowered_by_lost_frames() -> None:
     """J's η part of a constant 2 mm over the window is dt·n·(2/5)²; with every other sample
     lost it is the same, not half."""
