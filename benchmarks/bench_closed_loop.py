@@ -37,6 +37,7 @@ demo campaign (`--per-trial`: for every campaign).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -45,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 
 from drivers.kawasaki.emulator.config import EmulatorConfig
 from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig
@@ -569,18 +571,61 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
             line = daemon.run(_single(f"on-{arch}", recipe))[-1]
             print(f"    on {arch:9s}:   {line['duration_s']:.3f} s, measured peak "
                   f"{line['peak_eta_measured_m'] * 1e3:.2f} mm ({line['state']})")
+        losses: list[FrameLoss] = []
         for run in range(1, repeat + 1):
             for correction in ("limit", "model"):  # the tightened limit, then the fitted model
                 if f"time-{correction}" in cases:
-                    _time_loop(daemon, truth, f"learn-time-{correction}-{run}", correction,
-                               bound, tailored)
+                    losses += _time_loop(daemon, truth, f"learn-time-{correction}-{run}",
+                                         correction, bound, tailored)
             for case, eta_max in (("slosh", ETA_MAX), ("slosh-loose", LOOSE_ETA_MAX)):
                 if case in cases:
                     _slosh_loop(daemon, f"learn-{case}-{run}", eta_max)
+        if losses:
+            print(f"    time loops' camera over {len(losses)} trials: {frame_loss_summary(losses)}")
+
+
+@dataclass(frozen=True)
+class FrameLoss:
+    """What a trial's camera lost, read back from its MCAP (`/slosh/eta`, one message per frame
+    measured): frames `lost` (gaps in the frame ids), the `longest_hole_s` they left, and the
+    longest gap between trusted frames (`longest_untrusted_s`, refused frames included), over
+    `frames` frame ids spanned."""
+
+    frames: int
+    lost: int
+    longest_hole_s: float
+    longest_untrusted_s: float
+
+    @staticmethod
+    def of(line: dict, frame_rate: float = 1 / CAMERA_DT) -> FrameLoss:
+        ids, trusted = [], []
+        with Path(line["file"]).open("rb") as stream:
+            for _, _, message in make_reader(stream).iter_messages(topics=["/slosh/eta"]):
+                body = json.loads(message.data)
+                ids.append(body["frame_id"])
+                if body.get("ok"):
+                    trusted.append(body["frame_id"])
+        seen = np.unique(ids)
+        gaps = np.diff(seen) - 1
+        trusted_gaps = np.diff(np.unique(trusted)) - 1
+        return FrameLoss(frames=int(seen[-1] - seen[0] + 1) if seen.size else 0,
+                         lost=int(gaps.sum()),
+                         longest_hole_s=float(gaps.max(initial=0)) / frame_rate,
+                         longest_untrusted_s=float(trusted_gaps.max(initial=0)) / frame_rate)
+
+
+def frame_loss_summary(losses: list[FrameLoss]) -> str:
+    """Frames lost per trial (mean / max, and the share of the frames), the longest hole."""
+    lost = np.array([loss.lost for loss in losses], dtype=float)
+    spanned = sum(loss.frames for loss in losses)
+    return (f"frames lost per trial mean {lost.mean():.1f} / max {lost.max():.0f} "
+            f"({lost.sum() / max(spanned, 1):.1%} of {spanned}), longest hole "
+            f"{max(loss.longest_hole_s for loss in losses) * 1e3:.0f} ms (between trusted frames "
+            f"{max(loss.longest_untrusted_s for loss in losses) * 1e3:.0f} ms)")
 
 
 def _time_loop(daemon: SimulatedDaemon, truth: LiquidTruth, campaign: str, correction: str,
-               bound: float, tailored: float) -> None:
+               bound: float, tailored: float) -> list[FrameLoss]:
     """One time-optimal learning campaign with `correction`, and its figures against the
     servo-aware and the tailored bounds."""
     lines = daemon.run(_learn(campaign, target="time", eta_max=ETA_MAX, trials=5,
@@ -603,6 +648,11 @@ def _time_loop(daemon: SimulatedDaemon, truth: LiquidTruth, campaign: str, corre
           f"servo-aware bound ({final['duration_s'] / tailored:.3f}x the tailored one); later "
           f"trials max {max(later, default=0) * 1e3:.2f} mm; targets "
           f"{'met' if met else 'MISSED'}")
+    losses = [FrameLoss.of(r) for r in runs]
+    print("      camera: " + "; ".join(f"{loss.lost} lost, hole {loss.longest_hole_s * 1e3:.0f} ms"
+                                       for loss in losses)
+          + f" -> {frame_loss_summary(losses)}")
+    return losses
 
 
 def _slosh_loop(daemon: SimulatedDaemon, campaign: str, eta_max: float) -> None:

@@ -164,6 +164,12 @@ async def test_a_camera_outage_fails_the_trial_and_pauses_the_campaign(
         assert first["status"] == "failed" and first["error"].startswith("camera: ")
         assert first["details"]["samples_sent"] == recipe.n_samples  # the move was completed
         assert first["frame_drops"] >= 180  # 1.5 s at 180 fps, give or take the edges
+        # The trial's camera figures show the same loss as one hole of the outage's length.
+        camera_figures = first["details"]["camera"]
+        assert camera_figures["lost"] == first["frame_drops"]
+        assert camera_figures["longest_hole_frames"] >= 180
+        assert camera_figures["longest_gap_s"] >= 180 / 180
+        assert camera_figures["latency_ms"]["p50"] > 0 and camera_figures["vision_ms"]["max"] > 0
 
         await client.call("run.resume")  # the camera is back: the retry runs and completes
 

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 
 import numpy as np
 import pytest
 
 from drivers.ids.config import Roi
-from drivers.ids.source import CameraError, EndOfStreamError, Frame
+from drivers.ids.source import CameraError, DropReport, EndOfStreamError, Frame
 from labd.scheduler import frames
+from labd.scheduler.capture import CameraFigures
 from labd.scheduler.frames import FramePump
 from labd.scheduler.placement import (
     PlacementError,
@@ -197,3 +199,61 @@ async def test_a_failed_acquisition_is_counted_and_restarted_not_fatal(
     assert camera.calls == ["start", "stop", "start", "stop"]  # restarted once, stopped at end
     assert pump.faults == 1 and pump.last_fault == "camera: acquisition failed: USB transfer error"
     assert seen == [1, 2, 3]
+
+
+def _reported(frame_id: int, t_ns: int, missing: int, underruns: int, overflows: int) -> Frame:
+    report = DropReport(missing=missing, underruns_total=underruns, overflow_total=overflows)
+    return dataclasses.replace(_frame(frame_id, t_ns), drops=report)
+
+
+def test_camera_figures_count_the_trial_s_losses_by_cause() -> None:
+    period = 5_555_556
+    figures = CameraFigures()
+    # Before the trial the camera had lost 4 frames to underruns and 2 to overflows.
+    for frame_id, missing, underruns, overflows in [(10, 0, 4, 2), (11, 0, 4, 2),
+                                                    (15, 3, 6, 3), (16, 0, 6, 3),
+                                                    (30, 13, 19, 3)]:
+        frame = _reported(frame_id, frame_id * period, missing, underruns, overflows)
+        figures.add(frame, frame.host_time_ns + 2_000_000, None)
+    summary = figures.summary()
+    assert summary["lost"] == 16
+    assert summary["underruns"] == 15 and summary["overflows"] == 1  # the rest: none
+    assert summary["longest_hole_frames"] == 13
+    assert summary["longest_gap_s"] == pytest.approx(14 * period / 1e9, abs=1e-6)
+    assert summary["latency_ms"] == {"p50": 2.0, "p99": 2.0, "max": 2.0}
+    assert summary["vision_ms"] is None  # no pump measured these frames
+
+
+class FedCamera:
+    """A frame source the test feeds, one frame at a time."""
+
+    def __init__(self) -> None:
+        self.queue: asyncio.Queue[Frame] = asyncio.Queue()
+
+    async def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
+
+    async def next_frame(self) -> Frame:
+        return await self.queue.get()
+
+
+async def test_the_pump_tells_when_the_frames_up_to_a_time_are_measured() -> None:
+    camera = FedCamera()
+    pump = FramePump(camera, ConstantExtractor())  # type: ignore[arg-type]
+    seen: list[int] = []
+    pump.attach(lambda frame, fit: seen.append(frame.frame_id))
+    running = asyncio.create_task(pump.run())
+    try:
+        waiting = asyncio.create_task(pump.caught_up(2_000, timeout_s=60.0))
+        await camera.queue.put(_frame(1, 1_000))
+        await camera.queue.put(_frame(2, 2_500))  # the first frame exposed after 2 µs
+        assert await waiting is True
+        assert seen == [1, 2]  # both were fanned out before the wait ended
+        assert pump.last_vision_s > 0  # the worker timed the extraction
+        assert await pump.caught_up(2_500, timeout_s=60.0) is True  # already there
+        assert await pump.caught_up(10_000, timeout_s=0.01) is False  # no such frame comes
+    finally:
+        running.cancel()
+        await asyncio.gather(running, return_exceptions=True)
+        pump.close()

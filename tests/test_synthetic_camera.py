@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from pydantic import ValidationError
 
 from drivers.ids.config import CameraConfig, Roi, SyntheticConfig
 from drivers.ids.source import CameraError, Frame
-from drivers.ids.synthetic import SyntheticCamera, render_spec
+from drivers.ids.synthetic import FrameBuffers, SyntheticCamera, render_spec
 from drivers.twin.render import render_mean
 
 TANK_LENGTH = 0.060
@@ -140,3 +141,63 @@ async def test_meniscus_frames_come_from_the_exact_renderer() -> None:
     config = CameraConfig(roi=SMALL_ROI, synthetic=SyntheticConfig(meniscus=True, noise=False))
     mean, _ = render_mean(render_spec(config, TANK_LENGTH), frames[1].truth.eta_m)
     np.testing.assert_array_equal(frames[1].image, np.clip(np.rint(mean), 0, 255))
+
+
+def test_frame_buffers_lose_only_exposures_that_find_every_buffer_waiting() -> None:
+    buffers = FrameBuffers(2)
+    assert buffers.admits(0)
+    buffers.hand_over(100)  # frame 0, exposed at 0, handed over late at 100
+    assert buffers.admits(10)
+    buffers.hand_over(100)  # frame 1 waited for the same hold
+    assert not buffers.admits(20)  # frames 0 and 1 still held both buffers at 20
+    assert not buffers.admits(99)
+    assert buffers.admits(100)  # both were handed over by then
+    with pytest.raises(ValueError, match="count"):
+        FrameBuffers(0)
+
+
+class HeldClock:
+    """A host clock that follows the frames the camera asks the twin for, and jumps ahead by
+    `hold_ns` while frame `held` is drawn: the producer thread held up that long."""
+
+    def __init__(self, held: int, hold_ns: int) -> None:
+        self.now = time.monotonic_ns()
+        self.held, self.hold_ns = held, hold_ns
+        self.asked = 0
+
+    def __call__(self) -> int:
+        return self.now
+
+    def eta_at(self, t_ns: int) -> float:
+        self.now = max(self.now, t_ns + (self.hold_ns if self.asked == self.held else 0))
+        self.asked += 1
+        return wave(t_ns)
+
+
+def held_camera(held: int, hold_s: float) -> tuple[SyntheticCamera, HeldClock]:
+    clock = HeldClock(held, round(hold_s * 1e9))
+    config = CameraConfig(roi=SMALL_ROI, buffer_count=16,
+                          synthetic=SyntheticConfig(realtime=True, noise=False))
+    return SyntheticCamera(config, clock.eta_at, tank_length_m=TANK_LENGTH, clock=clock), clock
+
+
+async def test_a_late_producer_delivers_what_its_buffers_hold() -> None:
+    # Held 50 ms (9 periods) at frame 10: the driver's 16 buffers hold every exposure meanwhile,
+    # so they all arrive, late, where a producer skipping late exposures lost 8.
+    camera_, _ = held_camera(held=10, hold_s=0.050)
+    frames = await take(camera_, 60)
+    assert [f.frame_id for f in frames] == list(range(60))
+    assert frames[-1].drops.underruns_total == 0
+
+
+async def test_a_hold_longer_than_the_buffers_loses_the_exposures_after_them() -> None:
+    # Held 197 ms (35.5 periods) at frame 10: frames 11–25 take the 15 buffers frame 10 left
+    # free, 26–45 find all 16 waiting and are lost, frame 46 is exposed after the hold.
+    camera_, _ = held_camera(held=10, hold_s=0.197)
+    frames = await take(camera_, 60)
+    ids = [f.frame_id for f in frames]
+    assert ids == [*range(26), *range(46, 80)]
+    by_id = {f.frame_id: f for f in frames}
+    assert by_id[46].drops.missing == 20 and by_id[46].drops.underruns_total == 20
+    for frame in frames:  # late, but each frame shows the twin at its own exposure
+        assert frame.truth is not None and frame.truth.eta_m == wave(frame.truth.time_ns)

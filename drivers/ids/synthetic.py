@@ -10,14 +10,22 @@ daemon sees has the real camera's error. Ground truth, with the true exposure ti
 
 Frames listed in `drop_frames` (or lost at random) are never delivered, which the next frame's
 `DropReport` shows; frames in `incomplete_frames` arrive with their lower half missing.
-A real-time producer that falls a whole frame behind skips the exposure it missed, as a sensor
-with no free buffer does, and counts it as an underrun.
+
+A real-time producer that falls behind its exposures delivers them late, as a real camera's
+driver holds them in its `buffer_count` buffers until the host fetches them. An exposure that
+finds all of those buffers still waiting is lost, as the sensor loses a frame it has no free
+buffer for, and counts as an underrun (`FrameBuffers`). Before, a producer one frame period
+late skipped the exposure: through the daemon on the loaded 2-core VM, where the twin, the
+renderer, the emulator's ticks and the vision share the CPU and any of them can hold this thread
+up for 10–40 ms, that lost 2 % of the frames in holes of up to 33 ms, enough for the learning
+loop's hole guard to refuse a trial that measured in the band.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -74,6 +82,33 @@ class DeviceClock:
         return self.offset_ns + round((host_ns - self.origin_ns) * self.rate)
 
 
+class FrameBuffers:
+    """The camera driver's `count` frame buffers, for a producer that may run late.
+
+    A frame exposed at `exposure_ns` takes a buffer, which frees when the frame is handed over
+    (`hand_over`, at the host time it was). `admits` tells whether a buffer was free at the
+    exposure: fewer than `count` frames exposed earlier were still waiting then. Frames are
+    admitted and handed over in order, so their hand-over times are too.
+    """
+
+    def __init__(self, count: int) -> None:
+        if count < 1:
+            raise ValueError(f"count must be at least 1 buffer, got {count}")
+        self.count = count
+        self._handed_over: deque[int] = deque()
+
+    def admits(self, exposure_ns: int) -> bool:
+        """Whether the frame exposed at `exposure_ns` (ns) found a free buffer."""
+        waiting = self._handed_over
+        while waiting and waiting[0] <= exposure_ns:
+            waiting.popleft()  # handed over before this exposure: its buffer was free again
+        return len(waiting) < self.count
+
+    def hand_over(self, at_ns: int) -> None:
+        """The frame `admits` let in last left its buffer at host time `at_ns` (ns)."""
+        self._handed_over.append(at_ns)
+
+
 class SyntheticCamera(FrameSource):
     """Renders `eta_at(t)` for the flask of length `tank_length_m` (m) at the configured ROI and
     rate. `clock` is the host monotonic clock (ns); tests may pass their own."""
@@ -118,6 +153,7 @@ class SyntheticCamera(FrameSource):
         device = DeviceClock(start_ns, syn.clock_offset_s, syn.clock_drift_ppm)
         self.clock_map = ClockMap()
         dropped, incomplete = set(syn.drop_frames), set(syn.incomplete_frames)
+        buffers = FrameBuffers(config.buffer_count)
         underruns = 0
         frame_id = next_latch = 0
         while not stopping.is_set():
@@ -126,7 +162,7 @@ class SyntheticCamera(FrameSource):
                 wait_s = (exposure_ns - self._clock()) * 1e-9
                 if wait_s > 0 and stopping.wait(wait_s):
                     return
-                if self._clock() - exposure_ns > period_ns:  # missed a whole exposure
+                if not buffers.admits(exposure_ns):  # every buffer still held: the frame is lost
                     underruns += 1
                     frame_id += 1
                     continue
@@ -155,6 +191,8 @@ class SyntheticCamera(FrameSource):
                 )
                 if not emit(frame) and stopping.is_set():
                     return
+                if syn.realtime:
+                    buffers.hand_over(self._clock())
             frame_id += 1
 
     @staticmethod

@@ -4,6 +4,10 @@ Listeners are the open trial's capture (which records the image and its η), the
 and the live η publisher. The vision runs on a worker thread of its own, so the event loop stays
 free for the API, the stream's feedback and the recorder while a frame is measured.
 
+Each frame's vision time is kept for the open trial's figures (`labd.scheduler.capture`): the
+worker's wall time (`last_vision_s`, without the wait for the worker) and its own CPU time
+(`last_vision_cpu_s`); the two part where the vision waited for a core or the GIL.
+
 A camera that goes silent (a host stall, a USB hiccup) or fails does not stop the pump, let alone
 the daemon: each fault is counted with its message (`faults`, `last_fault`), a failed
 acquisition is restarted after `RESTART_BACKOFF_S`, and a trial that saw a fault fails with it.
@@ -12,6 +16,7 @@ acquisition is restarted after `RESTART_BACKOFF_S`, and a trial that saw a fault
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -40,6 +45,10 @@ class FramePump:
         self.last_fit: SurfaceFit | None = None
         self.faults = 0  # camera faults so far (no frame in time, acquisition failed)
         self.last_fault: str | None = None
+        self.last_vision_s = 0.0  # the frame being fanned out: its extraction's wall time (s)
+        self.last_vision_cpu_s = 0.0  # … and the vision thread's CPU time for it (s)
+        self._last_exposure_ns: int | None = None
+        self._waiters: list[tuple[int, asyncio.Future[None]]] = []
 
     def attach(self, listener: FrameListener) -> None:
         self._listeners.append(listener)
@@ -66,14 +75,46 @@ class FramePump:
                     self._fault(exc)
                     await self._restart()
                     continue
-                fit = await loop.run_in_executor(self._executor, self.extractor.extract,
-                                                 frame.image)
+                fit, self.last_vision_s, self.last_vision_cpu_s = await loop.run_in_executor(
+                    self._executor, self._measure, frame)
                 self.frames_seen += 1
                 self.last_fit = fit
                 for listener in tuple(self._listeners):
                     listener(frame, fit)
+                self._last_exposure_ns = frame.host_time_ns
+                self._wake(frame.host_time_ns)
         finally:
             await self.camera.stop()
+
+    async def caught_up(self, t_ns: int, timeout_s: float) -> bool:
+        """Wait until a frame exposed at or after host monotonic `t_ns` (ns) has been fanned out,
+        and with it every frame before it that is still on its way (late behind the camera's
+        buffers or the vision); False if none came within `timeout_s` (s)."""
+        if self._last_exposure_ns is not None and self._last_exposure_ns >= t_ns:
+            return True
+        waiter = asyncio.get_running_loop().create_future()
+        entry = (t_ns, waiter)
+        self._waiters.append(entry)
+        try:
+            async with asyncio.timeout(timeout_s):
+                await waiter
+            return True
+        except TimeoutError:
+            return False
+        finally:
+            if entry in self._waiters:
+                self._waiters.remove(entry)
+
+    def _wake(self, exposure_ns: int) -> None:
+        for t_ns, waiter in tuple(self._waiters):
+            if t_ns <= exposure_ns and not waiter.done():
+                waiter.set_result(None)
+
+    def _measure(self, frame: Frame) -> tuple[SurfaceFit, float, float]:
+        """On the vision's worker: the frame's fit, and the extraction's wall and CPU time (s)."""
+        started, started_cpu = time.perf_counter(), time.thread_time()
+        fit = self.extractor.extract(frame.image)
+        return fit, time.perf_counter() - started, time.thread_time() - started_cpu
 
     def _fault(self, error: CameraError) -> None:
         self.faults += 1

@@ -56,6 +56,10 @@ log = structlog.get_logger("labd.trial")
 PROGRESS_EVERY = 25
 """Feedback cycles between progress events (10 Hz at 4 ms)."""
 
+FRAMES_CATCH_UP_S = 0.5
+"""How long (s) a trial's recording waits, at its end, for the frames exposed before it to be
+measured: the camera's 16 buffers are 89 ms at 180 fps, the channel behind them 64 frames."""
+
 
 class Publish(Protocol):
     def __call__(self, topic: str, body: dict[str, Any]) -> None: ...
@@ -302,7 +306,8 @@ class TrialRunner:
         except ValueError as exc:  # a name or metadata no file can take: the same every time
             error = ValueError(f"cannot record the trial: {exc}")
             return self._failed_before_motion(started_wall, details, error, retry=False)
-        capture = TrialCapture(recording, FrameSelector(ctx.images, ctx.vision_roi_offset))
+        capture = TrialCapture(recording, FrameSelector(ctx.images, ctx.vision_roi_offset),
+                               pump=ctx.pump)
         if ctx.pump is not None:
             ctx.pump.attach(capture)
         recording.event(time.monotonic_ns(), "started", item_id=item.item_id,
@@ -336,7 +341,13 @@ class TrialRunner:
             why = self._abort.reason if self._abort is not None else str(fault)
             recording.event(motion_end, "aborted", reason=why)
         if ctx.pump is not None:
+            # The frames exposed up to now may still be on their way (a late producer's buffers,
+            # the vision's queue): the window's last ones would otherwise be a hole at its end.
+            caught_up = await ctx.pump.caught_up(time.monotonic_ns(), FRAMES_CATCH_UP_S)
             ctx.pump.detach(capture)
+            details["camera"] = {**capture.camera.summary(), "caught_up": caught_up}
+            log.info("trial.camera", item_id=item.item_id, frames=capture.frames,
+                     **details["camera"])
             if fault is None and not aborted and ctx.pump.faults > camera_faults:
                 # The motion ran to its end, but the measurement has a hole: fail the trial
                 # (the retry policy may run it again) and let the campaign pause on it.
