@@ -502,6 +502,12 @@ class SimulatedDaemon:
         sign = -1.0 if line["mirrored"] else 1.0
         return float(np.max(np.abs(through_the_servo(truth, sign * acc))))
 
+    def camera_figures(self, line: dict) -> dict | None:
+        """The trial's `details["camera"]`: what its frames went through (None before they were
+        recorded)."""
+        results = self.client.call("queue.get", {"id": line["item_id"]})["results"]
+        return results[-1]["details"].get("camera")
+
     def residuals(self, campaign: str) -> list[float]:
         """A learning campaign's measured residual |η| after the motion (m), per iteration."""
         return self._iterations(campaign, "measured_residual_m")
@@ -652,7 +658,19 @@ def _time_loop(daemon: SimulatedDaemon, truth: LiquidTruth, campaign: str, corre
     print("      camera: " + "; ".join(f"{loss.lost} lost, hole {loss.longest_hole_s * 1e3:.0f} ms"
                                        for loss in losses)
           + f" -> {frame_loss_summary(losses)}")
+    print("      frame path: " + "; ".join(_frame_path(daemon.camera_figures(r)) for r in runs))
     return losses
+
+
+def _frame_path(camera: dict | None) -> str:
+    """A trial's `details["camera"]`: losses by cause, the vision's time and the latency (ms)."""
+    if camera is None:
+        return "no figures"
+    vision, cpu, latency = camera["vision_ms"], camera["vision_cpu_ms"], camera["latency_ms"]
+    return (f"underruns {camera['underruns']}, overflows {camera['overflows']}, vision p50/p99 "
+            f"{vision['p50']:.2f}/{vision['p99']:.2f} ms (CPU {cpu['p50']:.2f}/{cpu['p99']:.2f}), "
+            f"exposure-to-eta p50/p99/max {latency['p50']:.1f}/{latency['p99']:.1f}/"
+            f"{latency['max']:.0f} ms")
 
 
 def _slosh_loop(daemon: SimulatedDaemon, campaign: str, eta_max: float) -> None:
