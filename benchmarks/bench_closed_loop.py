@@ -686,6 +686,8 @@ def _slosh_loop(daemon: SimulatedDaemon, campaign: str, eta_max: float) -> None:
     print(f"    {campaign}, 1.5 s, η ≤ {eta_max * 1e3:.0f} mm, per trial peak/residual/J (s): "
           f"{trail} -> {runs[-1]['learn_action']}; residual analytic {residuals[0] * 1e3:.2f} "
           f"mm, after learning {residuals[-1] * 1e3:.2f} mm")
+    for run in runs[:-1]:
+        print(f"      after trial {run['learn_iteration']}: {run['learn_action'][:90]}")
 
 
 def _settle_figures(lines: list[dict]) -> str:
