@@ -186,8 +186,9 @@ class FlaskTracker:
     (`plans.settling.identify.fit_move_response`, the median of the last few), once there are
     any, give the gain and the delay: they are measured at the amplitudes damping works at and
     on the moves themselves, where a trial's record may have sloshed too far for its gain to be
-    fitted (all six of the sloshier twin's demo records do: the nominal gain stood, 18 % low,
-    and every move left about a fifth of its wave). One per station (the daemon's context)."""
+    fitted (on the sloshier twin's demo, every record fitted before the last trial sloshed
+    13–26 mm, and the nominal gain stood; the moves measure the flask's at 1.06–1.09 × that,
+    with the wave's hardening at 5–10 mm in it). One per station (the daemon's context)."""
 
     fits: FitHistory = field(default_factory=FitHistory)
     startups: deque[float] = field(default_factory=lambda: deque(maxlen=5))
