@@ -10,7 +10,7 @@ import pytest
 from pydantic import ValidationError
 
 from drivers.twin.calibration import campaign_profiles, mixed_profiles, table1
-from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig, LiquidTwin
+from drivers.twin.liquid import LiquidTruth, LiquidTruthConfig, LiquidTwin, _ScalarModes
 from plans.models import EXAMPLE_TANK, MSDModel
 
 MODEL = MSDModel(tank=EXAMPLE_TANK)
@@ -212,3 +212,30 @@ def test_on_the_planning_modules_campaign_recipes_the_mismatch_scales_with_the_s
     # mean |η|, and its P2P ratio +6.1 %.
     assert 0.3 < figures["mae_mm"] / figures["eta_mean_mm"] < 0.8
     assert 2.0 < figures["p2p_percent"] < 10.0
+
+
+def test_the_online_twin_s_float_steps_agree_with_the_truth_s_array_steps() -> None:
+    # Hardening and large states (η₀ near the fill height) exercise every term of the derivative.
+    truth = LiquidTruth(MODEL, LiquidTruthConfig(hardening=2.0))
+    modes = _ScalarModes(truth)
+    rng = np.random.default_rng(11)
+    for dt in (0.0015, 0.002, 0.0055):  # one step, and a step split in three
+        state = rng.normal(0.0, 0.01, (MODEL.n_modes, 2))
+        a0, a1 = rng.normal(0.0, 3.0, 2)
+        x, v = modes.step(state[:, 0].tolist(), state[:, 1].tolist(), a0, a1, dt)
+        np.testing.assert_allclose(np.column_stack((x, v)), truth.step(state, a0, a1, dt),
+                                   rtol=1e-12, atol=1e-15)
+
+
+def test_the_online_acceleration_is_the_least_squares_parabola_of_the_window() -> None:
+    twin = LiquidTwin(LiquidTruth(MODEL), window=7)
+    rng = np.random.default_rng(5)
+    t0 = 7_000_000_000
+    times = t0 + np.cumsum(rng.integers(3_000_000, 5_000_000, 40))
+    positions = 0.3 + np.cumsum(rng.normal(0.0, 1e-3, 40))
+    for t, s in zip(times, positions, strict=True):
+        twin.add_motion(int(t), float(s))
+    estimates = [acc for _, acc in twin._acc][1:]
+    expected = [2.0 * np.polyfit((times[k:k + 7] - times[k + 3]) * 1e-9, positions[k:k + 7], 2)[0]
+                for k in range(40 - 6)]
+    np.testing.assert_allclose(estimates, expected, rtol=1e-7)

@@ -133,6 +133,54 @@ class LiquidTruth:
         return out
 
 
+class _ScalarModes:
+    """`LiquidTruth.step` for one state, on Python floats: the online twin integrates a 4-mode
+    state in 2 ms steps for every camera frame, where numpy's per-call overhead made it cost
+    0.3 ms a frame (12 % of the daemon's GIL time, the most of anything simulated). The same
+    arithmetic in the same order, so it agrees with `step` to rounding."""
+
+    def __init__(self, truth: LiquidTruth) -> None:
+        self.omega2 = (truth.omega**2).tolist()
+        self.damping = (2.0 * truth.zeta * truth.omega).tolist()
+        self.kappa = truth.kappa.tolist()
+        self.eta0_gain = float(truth.model.eta_gain[0])
+        self.inverse_h = 1.0 / truth._h
+        self.max_step_s = truth.config.max_step_s
+
+    def _derivative(self, x: list[float], v: list[float],
+                    acc: float) -> tuple[list[float], list[float]]:
+        ratio = self.eta0_gain * x[0] * self.inverse_h
+        ratio2 = ratio * ratio
+        dv = [-c * vn - w2 * (1.0 + k * ratio2) * xn - acc
+              for c, w2, k, xn, vn in zip(self.damping, self.omega2, self.kappa, x, v,
+                                          strict=True)]
+        return v, dv
+
+    def step(self, x: list[float], v: list[float], a0: float, a1: float,
+             dt: float) -> tuple[list[float], list[float]]:
+        """Positions `x` and velocities `v` of the modes after `dt` s (see `LiquidTruth.step`)."""
+        n = max(1, math.ceil(dt / self.max_step_s - 1e-9))
+        h = dt / n
+        da = (a1 - a0) / n
+        for i in range(n):
+            lo = a0 + i * da
+            mid, hi = lo + 0.5 * da, lo + da
+            k1x, k1v = self._derivative(x, v, lo)
+            k2x, k2v = self._derivative([a + 0.5 * h * b for a, b in zip(x, k1x, strict=True)],
+                                        [a + 0.5 * h * b for a, b in zip(v, k1v, strict=True)],
+                                        mid)
+            k3x, k3v = self._derivative([a + 0.5 * h * b for a, b in zip(x, k2x, strict=True)],
+                                        [a + 0.5 * h * b for a, b in zip(v, k2v, strict=True)],
+                                        mid)
+            k4x, k4v = self._derivative([a + h * b for a, b in zip(x, k3x, strict=True)],
+                                        [a + h * b for a, b in zip(v, k3v, strict=True)], hi)
+            x = [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                 for a, b1, b2, b3, b4 in zip(x, k1x, k2x, k3x, k4x, strict=True)]
+            v = [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                 for a, b1, b2, b3, b4 in zip(v, k1v, k2v, k3v, k4v, strict=True)]
+        return x, v
+
+
 def delayed(acc: FloatArray, dt: float, delay_s: float) -> FloatArray:
     """`acc` (last axis time, period `dt`) delayed by `delay_s`, linear between samples, and zero
     before the record starts."""
@@ -168,6 +216,7 @@ class LiquidTwin:
         if not 0.0 <= wait_for_motion_s <= 10.0:
             raise ValueError(f"wait_for_motion_s must be within [0, 10] s, got {wait_for_motion_s}")
         self.truth = truth
+        self._modes = _ScalarModes(truth)
         self.wait_for_motion_s = wait_for_motion_s
         self._lock = threading.Condition()
         self._positions: deque[tuple[int, float]] = deque(maxlen=window)
@@ -194,12 +243,30 @@ class LiquidTwin:
                 self._lock.notify_all()
 
     def _centre_acceleration(self) -> tuple[int, float]:
+        """Twice the curvature of the least-squares parabola through the window, at its centre.
+        Solved in closed form (normal equations, Cramer's rule) on times scaled to the window
+        and positions taken from the centre's: np.polyfit's SVD, at every 4 ms tick, held the
+        tick thread's GIL for 4 % of the daemon's."""
         samples = self._positions
-        centre = samples[len(samples) // 2][0]
-        tau = np.array([(t - centre) * 1e-9 for t, _ in samples])
-        s = np.array([x for _, x in samples])
-        curvature = np.polyfit(tau, s, 2)[0]
-        return centre, 2.0 * float(curvature)
+        centre_t, centre_s = samples[len(samples) // 2]
+        span = max(abs(t - centre_t) for t, _ in samples) * 1e-9
+        s0 = s1 = s2 = s3 = s4 = t0 = t1 = t2 = 0.0
+        for t, x in samples:
+            u = (t - centre_t) * 1e-9 / span
+            y = x - centre_s
+            u2 = u * u
+            s0 += 1.0
+            s1 += u
+            s2 += u2
+            s3 += u2 * u
+            s4 += u2 * u2
+            t0 += y
+            t1 += y * u
+            t2 += y * u2
+        # [s4 s3 s2; s3 s2 s1; s2 s1 s0]·[c2 c1 c0] = [t2 t1 t0]: c2 by Cramer's rule.
+        det = s4 * (s2 * s0 - s1 * s1) - s3 * (s3 * s0 - s1 * s2) + s2 * (s3 * s1 - s2 * s2)
+        num = t2 * (s2 * s0 - s1 * s1) - s3 * (t1 * s0 - s1 * t0) + s2 * (t1 * s1 - s2 * t0)
+        return centre_t, 2.0 * num / det / (span * span)
 
     def eta_at(self, t_ns: int) -> float:
         """True η (m) at host monotonic time `t_ns`.
@@ -252,9 +319,10 @@ class LiquidTwin:
 
     def _integrate(self, state: FloatArray, start_ns: int, end_ns: int) -> FloatArray:
         t, a_prev = start_ns, self._acc_at(start_ns)
+        x, v = state[:, 0].tolist(), state[:, 1].tolist()
         while t < end_ns:
             t_next = min(t + self._step_ns, end_ns)
             a_next = self._acc_at(t_next)
-            state = self.truth.step(state, a_prev, a_next, (t_next - t) * 1e-9)
+            x, v = self._modes.step(x, v, a_prev, a_next, (t_next - t) * 1e-9)
             t, a_prev = t_next, a_next
-        return state
+        return np.column_stack((x, v))
