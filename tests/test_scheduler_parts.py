@@ -257,3 +257,29 @@ async def test_the_pump_tells_when_the_frames_up_to_a_time_are_measured() -> Non
         running.cancel()
         await asyncio.gather(running, return_exceptions=True)
         pump.close()
+
+
+class PixelExtractor:
+    """η (m) is the frame's first pixel in mm: which frame a fit came from."""
+
+    def extract(self, image: np.ndarray) -> SurfaceFit:
+        return _fit(float(image[0, 0]) * 1e-3)
+
+
+async def test_frames_measured_ahead_of_the_fan_out_keep_their_fits_and_order() -> None:
+    camera = FedCamera()
+    pump = FramePump(camera, PixelExtractor())  # type: ignore[arg-type]
+    seen: list[tuple[int, float]] = []
+    pump.attach(lambda frame, fit: seen.append((frame.frame_id, fit.eta_m)))
+    running = asyncio.create_task(pump.run())
+    try:
+        for frame_id in range(1, 3 * frames.IN_FLIGHT):  # more than the worker may hold
+            frame = _frame(frame_id, frame_id * 1_000)
+            frame.image[0, 0] = frame_id
+            camera.queue.put_nowait(frame)
+        assert await pump.caught_up((3 * frames.IN_FLIGHT - 1) * 1_000, timeout_s=60.0)
+        assert seen == [(i, pytest.approx(i * 1e-3)) for i in range(1, 3 * frames.IN_FLIGHT)]
+    finally:
+        running.cancel()
+        await asyncio.gather(running, return_exceptions=True)
+        pump.close()

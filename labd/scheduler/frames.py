@@ -2,7 +2,8 @@
 
 Listeners are the open trial's capture (which records the image and its η), the settle monitor
 and the live η publisher. The vision runs on a worker thread of its own, so the event loop stays
-free for the API, the stream's feedback and the recorder while a frame is measured.
+free for the API, the stream's feedback and the recorder while a frame is measured, and each
+frame goes to it as soon as it arrives, up to `IN_FLIGHT` ahead of the fan-out.
 
 Each frame's vision time is kept for the open trial's figures (`labd.scheduler.capture`): the
 worker's wall time (`last_vision_s`, without the wait for the worker) and its own CPU time
@@ -18,7 +19,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import structlog
 
@@ -31,6 +32,17 @@ log = structlog.get_logger("labd.frames")
 FrameListener = Callable[[Frame, SurfaceFit], None]
 
 RESTART_BACKOFF_S = 1.0
+
+IN_FLIGHT = 8
+"""Frames handed to the vision's worker ahead of the one being fanned out. Measuring one frame
+at a time, the worker waited for the event loop between frames: a frame reached it only after
+the previous one's fan-out and two loop turns, and through the loaded daemon a frame's
+exposure-to-η latency reached 370 ms (p99 70–120 ms per trial). Ahead of the loop, the worker
+measures while the loop fans out, and a loop that was held up finds the frames it owes already
+measured."""
+
+Measured = tuple[SurfaceFit, float, float]
+"""A frame's fit and its extraction's wall and CPU time (s)."""
 
 
 class FramePump:
@@ -59,8 +71,32 @@ class FramePump:
 
     async def run(self) -> None:
         """Start the camera and pump frames until cancelled or the source ends."""
-        loop = asyncio.get_running_loop()
         await self.camera.start()
+        measuring: asyncio.Queue[tuple[Frame, Future[Measured]] | None] = asyncio.Queue()
+        slots = asyncio.Semaphore(IN_FLIGHT)
+        reader = asyncio.create_task(self._read(measuring, slots), name="frames-read")
+        try:
+            while (item := await measuring.get()) is not None:
+                frame, pending = item
+                fit, self.last_vision_s, self.last_vision_cpu_s = await asyncio.wrap_future(
+                    pending)
+                slots.release()
+                self.frames_seen += 1
+                self.last_fit = fit
+                for listener in tuple(self._listeners):
+                    listener(frame, fit)
+                self._last_exposure_ns = frame.host_time_ns
+                self._wake(frame.host_time_ns)
+            await reader  # the source ended, or the reader failed: its error, if any
+        finally:
+            reader.cancel()
+            await asyncio.gather(reader, return_exceptions=True)
+            await self.camera.stop()
+
+    async def _read(self, measuring: asyncio.Queue[tuple[Frame, Future[Measured]] | None],
+                    slots: asyncio.Semaphore) -> None:
+        """Hand each frame to the vision's worker as soon as it arrives, up to `IN_FLIGHT`
+        ahead of the one being fanned out, and queue it for the fan-out; None at the end."""
         try:
             while True:
                 try:
@@ -75,16 +111,10 @@ class FramePump:
                     self._fault(exc)
                     await self._restart()
                     continue
-                fit, self.last_vision_s, self.last_vision_cpu_s = await loop.run_in_executor(
-                    self._executor, self._measure, frame)
-                self.frames_seen += 1
-                self.last_fit = fit
-                for listener in tuple(self._listeners):
-                    listener(frame, fit)
-                self._last_exposure_ns = frame.host_time_ns
-                self._wake(frame.host_time_ns)
+                await slots.acquire()
+                measuring.put_nowait((frame, self._executor.submit(self._measure, frame)))
         finally:
-            await self.camera.stop()
+            measuring.put_nowait(None)
 
     async def caught_up(self, t_ns: int, timeout_s: float) -> bool:
         """Wait until a frame exposed at or after host monotonic `t_ns` (ns) has been fanned out,
@@ -110,7 +140,7 @@ class FramePump:
             if t_ns <= exposure_ns and not waiter.done():
                 waiter.set_result(None)
 
-    def _measure(self, frame: Frame) -> tuple[SurfaceFit, float, float]:
+    def _measure(self, frame: Frame) -> Measured:
         """On the vision's worker: the frame's fit, and the extraction's wall and CPU time (s)."""
         started, started_cpu = time.perf_counter(), time.thread_time()
         fit = self.extractor.extract(frame.image)
