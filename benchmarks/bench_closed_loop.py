@@ -595,7 +595,7 @@ class FrameLoss:
     """What a trial's camera lost, read back from its MCAP (`/slosh/eta`, one message per frame
     measured): frames `lost` (gaps in the frame ids), the `longest_hole_s` they left, and the
     longest gap between trusted frames (`longest_untrusted_s`, refused frames included), over
-    `frames` frame ids spanned."""
+    `frames` frame ids spanned (all 0 for a trial that left no file)."""
 
     frames: int
     lost: int
@@ -605,6 +605,8 @@ class FrameLoss:
     @staticmethod
     def of(line: dict, frame_rate: float = 1 / CAMERA_DT) -> FrameLoss:
         ids, trusted = [], []
+        if not line.get("file") or not Path(line["file"]).is_file():
+            return FrameLoss(frames=0, lost=0, longest_hole_s=0.0, longest_untrusted_s=0.0)
         with Path(line["file"]).open("rb") as stream:
             for _, _, message in make_reader(stream).iter_messages(topics=["/slosh/eta"]):
                 body = json.loads(message.data)
