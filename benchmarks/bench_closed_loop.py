@@ -23,6 +23,9 @@ loop is held to is the servo-aware one: bisection on the twin's whole plant, the
 then the truth (`drivers.twin.plant`), printed beside the offline bound; and the demo campaign
 and an acquisition campaign of `--trials` random recipes with active settling off and on (settle
 wait per trial including the damping decision and move, trials per hour, |η| at each start).
+Each time-loop trial also gets its camera's figures: frames lost and the longest hole, read back
+from its MCAP, and its frame path from `details.camera` (losses by cause, the vision's time per
+frame, the exposure-to-η latency).
 
     PYTHONPATH=. python benchmarks/bench_closed_loop.py [--trials 50] [--epochs 6]
         [--no-train | --models DIR] [--daemon yes|no|only] [--twin both|default|sloshier]
