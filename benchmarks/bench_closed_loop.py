@@ -31,6 +31,7 @@ frame, the exposure-to-η latency).
         [--no-train | --models DIR] [--daemon yes|no|only] [--twin both|default|sloshier]
         [--cases learned,time-limit,time-model,slosh,slosh-loose] [--repeat N]
         [--no-settling] [--only-settling] [--campaigns both|demo|acquisition] [--per-trial]
+        [--host-stall MS,EVERY_S]
 
 Each settling trial's wait is split into the hook and the camera's hold, and the hook's rounds
 (decision, lead, frame age at planning start, planning time, lateness, move) are printed for the
@@ -445,13 +446,19 @@ FINAL = {"done", "failed", "aborted", "interrupted", "removed"}
 class SimulatedDaemon:
     """`labd run` in simulation, on the twin `config`, with its state in a temporary folder."""
 
-    def __init__(self, config: LiquidTruthConfig, folder: Path, **env: str) -> None:
+    def __init__(self, config: LiquidTruthConfig, folder: Path,
+                 host_stall: tuple[float, float] | None = None, **env: str) -> None:
         from labd.cli.demo import daemon_environment
 
         self.folder = folder
         self.env = {**daemon_environment(folder), **env,
                     "LABD_TWIN__GAIN_SCALE": str(config.gain_scale),
                     "LABD_TWIN__FREQUENCY_SCALE": str(config.frequency_scale)}
+        self.command = [sys.executable, "-m", "labd", "run"]
+        if host_stall is not None:  # benchmarks/stalled_daemon.py holds the emulator's ticks
+            self.command = [sys.executable, str(Path(__file__).with_name("stalled_daemon.py"))]
+            self.env.update(STALLED_DAEMON_MS=str(host_stall[0]),
+                            STALLED_DAEMON_EVERY_S=str(host_stall[1]))
 
     def __enter__(self) -> SimulatedDaemon:
         import subprocess
@@ -460,8 +467,8 @@ class SimulatedDaemon:
         from labd.cli.demo import wait_for_daemon
 
         with (self.folder / "daemon.log").open("wb") as log:
-            self.process = subprocess.Popen([sys.executable, "-m", "labd", "run"], env=self.env,
-                                            stdout=log, stderr=subprocess.STDOUT)
+            self.process = subprocess.Popen(self.command, env=self.env, stdout=log,
+                                            stderr=subprocess.STDOUT)
         # A learning campaign's first plan is made inside queue.add: a long client timeout.
         self.client = Client(self.env["LABD_API__ENDPOINT"], timeout_s=120.0)
         wait_for_daemon(self.client, self.process, 60.0)
@@ -551,7 +558,7 @@ measures 7.4 mm on the sloshier one): there the loop's residual is the cost's al
 
 def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
                        models: dict, cases: tuple[str, ...] = DAEMON_CASES,
-                       repeat: int = 1) -> None:
+                       repeat: int = 1, host_stall: tuple[float, float] | None = None) -> None:
     """The must-show cases on the simulated daemon: the twin's liquid behind the emulated
     controller, the synthetic camera and the vision pipeline measuring η. Each learning case
     runs `repeat` times, as separate campaigns of one daemon (each its own loop)."""
@@ -568,7 +575,10 @@ def through_the_daemon(name: str, config: LiquidTruthConfig, truth: LiquidTruth,
         except PlanningError as exc:  # reported, not hidden: the other cases still run
             learned[arch] = f"no plan: {str(exc)[:160]}"
     with tempfile.TemporaryDirectory() as folder, \
-            SimulatedDaemon(config, Path(folder)) as daemon:
+            SimulatedDaemon(config, Path(folder), host_stall) as daemon:
+        if host_stall is not None:
+            print(f"  the emulator's tick thread held {host_stall[0]:g} ms every "
+                  f"{host_stall[1]:g} s (--host-stall)")
         print(f"  through the simulated daemon (settle: |η| < 0.1 mm for 0.5 s); servo-aware "
               f"bound (bisection on the twin's whole plant: emulated servo, then the truth) "
               f"{bound:.3f} s; offline bound (the truth alone) {offline:.3f} s; tailored bound "
@@ -836,11 +846,24 @@ def main() -> int:
                         help="the settling campaigns to run (both: the demo, then acquisition)")
     parser.add_argument("--per-trial", action="store_true",
                         help="print every daemon settling trial's wait and rounds")
+    parser.add_argument("--host-stall", metavar="MS,EVERY_S",
+                        help="hold the daemon's emulated controller MS ms every EVERY_S s (a "
+                             "loaded host) in the learning cases (benchmarks/stalled_daemon.py)")
     args = parser.parse_args()
     cases = tuple(args.cases.split(","))
     if unknown := set(cases) - set(DAEMON_CASES):
         parser.error(f"--cases: unknown {sorted(unknown)}; choose from {DAEMON_CASES}")
     campaigns = CAMPAIGNS if args.campaigns == "both" else (args.campaigns,)
+    host_stall = None
+    if args.host_stall is not None:
+        try:
+            stall_ms, every_s = (float(v) for v in args.host_stall.split(","))
+        except ValueError:
+            parser.error(f"--host-stall: MS,EVERY_S (two numbers), got {args.host_stall!r}")
+        if not (0 < stall_ms <= 5000 and 0 < every_s <= 60):
+            parser.error(f"--host-stall: need 0 < MS <= 5000 and 0 < EVERY_S <= 60, got "
+                         f"{args.host_stall!r}")
+        host_stall = (stall_ms, every_s)
     print("bench_closed_loop: the plant is the twin's truth offline, then the simulated daemon "
           "(--daemon); the machine is shared and loaded, so times are indicative")
     for name, config in TWINS.items():
@@ -864,7 +887,7 @@ def main() -> int:
             if args.daemon != "only":
                 time_optimal(name, truth, models)
             if args.daemon != "no":
-                through_the_daemon(name, config, truth, models, cases, args.repeat)
+                through_the_daemon(name, config, truth, models, cases, args.repeat, host_stall)
         if args.daemon != "only":
             slosh(name, truth)
             settling(name, truth, args.trials, campaigns)
