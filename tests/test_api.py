@@ -607,7 +607,8 @@ def test_a_learning_campaign_is_planned_at_the_door_and_a_bad_learn_table_refuse
     still = {"threshold_m": 0.0001}
     with pytest.raises(RemoteError, match=r"campaign.policy: .*settle.threshold_m = 0.0005 m must "
                        r"be at most 0.000125 m"):
-        client.call("queue.add", {"campaign": {"name": "bad", "policy": {"learn": {}}}})
+        client.call("queue.add", {"campaign": {"name": "bad", "policy": {
+            "learn": {}, "settle": {"threshold_m": 0.0005}}}})
     with pytest.raises(RemoteError, match=r"campaign\.recipes must be empty"):
         client.call("queue.add", {"campaign": {"name": "bad", "recipes": [recipe_json()],
                                                "policy": {"learn": {}, "settle": still}}})
