@@ -167,14 +167,6 @@ def fit_decay(times_s: ArrayLike, eta_m: ArrayLike, omega_guess: float,
     return FreeDecay(float(fit.x[0]), float(fit.x[1]), *(float(c) for c in coef), amplitude, r2)
 
 
-def fit_free_decay(times_s: ArrayLike, eta_m: ArrayLike, omega_guess: float,
-                   sigma_guess: float) -> tuple[float, float, float] | None:
-    """(ω (rad/s), ζ, half peak-to-peak (m)) of the damped oscillation in the frames, or None
-    if there is too little of it. `times_s` and `eta_m` are the tail's finite frames."""
-    decay = fit_decay(times_s, eta_m, omega_guess, sigma_guess)
-    return None if decay is None else (decay.omega, decay.zeta, decay.amplitude_m)
-
-
 def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLike,
               frame_eta_m: ArrayLike, motion_end_s: float) -> FlaskFit | None:
     """Fit the first mode from one trial: its commanded accelerations `acc` (m/s², every `dt`
@@ -188,10 +180,10 @@ def fit_flask(model: MSDModel, acc: ArrayLike, dt: float, frame_times_s: ArrayLi
     t, y = t[keep], y[keep]
     tail = t > motion_end_s + MAX_DELAY_S + TAIL_SKIP_S
     omega1, zeta1 = float(model.omega[0]), float(model.zeta[0])
-    decay = fit_free_decay(t[tail], y[tail], omega1, zeta1 * omega1)
+    decay = fit_decay(t[tail], y[tail], omega1, zeta1 * omega1)
     if decay is None:
         return None
-    omega, zeta, _ = decay
+    omega, zeta = decay.omega, decay.zeta
     shape = FlaskFit(omega / omega1, zeta / zeta1, 1.0, 0.0, 0.0).model(model)
     # The scaled model's response to the commanded motion, on the command grid, far enough to
     # cover every frame once shifted.
